@@ -1,0 +1,294 @@
+"""Tasks as pure functions, wrapped by the paper's transforms (SPEC §1).
+
+An environment here is a frozen object holding only static things (the task,
+the backend, the time limit); everything that changes lives in an explicit
+`EnvState` pytree, so `reset`, `step` and `branch` are pure, jittable and
+vmappable.  One `step` applies, in order:
+
+1. the task's own dynamics `(s, a) -> (s', r, natural_terminal)`;
+2. the reward flip   `r' = r` if `t <= t0` else `-r`, with `t` the step at
+   which the action was taken and `t0` carried in the state (traced: a vmapped
+   grid over gamma has one `t0` per run);
+3. the time limit    `terminal = natural_terminal or t + 1 >= time_limit`
+   (a true terminal because time is in the observation);
+4. the time feature  `obs = [task_obs, t / 1000]`;
+5. auto-reset        after a terminal the next state is a *fresh* random
+   reset drawn with the state's own key (never a cached start state).
+
+`branch(state, actions)` applies 1-4 (no auto-reset) for N actions from the
+same state `S_t`, leaving the main state untouched: PPO-TD-Ex's "reset the
+simulator to S_t" is a `vmap` of the transition with the state broadcast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Protocol
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+TIME_FEATURE_SCALE = 1000.0
+DEFAULT_TIME_LIMIT = 1000
+FLIP_THRESHOLD = 0.05
+# "No flip" is a t0 no episode step can exceed; an int32 so it can be traced.
+NO_FLIP = int(jnp.iinfo(jnp.int32).max)
+
+MUJOCO_TASKS = ("halfcheetah", "walker2d", "hopper", "ant", "humanoid", "humanoidstandup")
+PROBE_TASKS = ("probe",)
+TASKS = MUJOCO_TASKS + PROBE_TASKS
+BACKENDS = ("mjx", "generalized", "positional", "spring")
+
+
+@struct.dataclass
+class EnvState:
+    """State of one wrapped environment.
+
+    `obs`, `t` describe the current state `S_t` (after any auto-reset);
+    `reward`, `raw_reward`, `done` describe the transition that led here.
+    """
+
+    sim: Any  # the task's own state (Brax `State` or the probe's state)
+    obs: jax.Array  # [obs_size] task observation with the time feature last
+    reward: jax.Array  # learning reward r' of the last transition
+    raw_reward: jax.Array  # the task's reward r of the last transition
+    done: jax.Array  # 1.0 if the last transition was terminal (m = 1 - done)
+    t: jax.Array  # int32 step count of `obs` inside its episode (0 at reset)
+    flip_t0: jax.Array  # int32 flip step t0 (NO_FLIP: no flip)
+    key: jax.Array  # key for the next auto-reset
+
+
+class Task(Protocol):
+    """What a raw task provides: pure reset/step over its own state."""
+
+    observation_size: int
+    action_size: int
+
+    def reset(self, key: jax.Array) -> Any: ...
+
+    def step(self, sim: Any, action: jax.Array) -> tuple[Any, jax.Array, jax.Array, jax.Array]:
+        """Returns `(sim', obs', reward, natural_terminal)`."""
+        ...
+
+    def observe(self, sim: Any) -> jax.Array: ...
+
+
+def flip_step(gamma: float) -> int:
+    """The default flip step `t0 = min{t : gamma**t < 0.05}` (SPEC §1).
+
+    Computed exactly in Python floats: 0.99 -> 299, 0.995 -> 598, 0.9 -> 29.
+    """
+    if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0.0 < gamma < 1.0:
+        raise ValueError(f"flip_step: gamma must be a number in the open interval (0, 1), got {gamma!r}")
+    t = max(0, int(math.floor(math.log(FLIP_THRESHOLD) / math.log(gamma))))
+    while gamma**t >= FLIP_THRESHOLD:  # correct for floating error in the log ratio
+        t += 1
+    while t > 0 and gamma ** (t - 1) < FLIP_THRESHOLD:
+        t -= 1
+    return t
+
+
+def resolve_flip_t0(flip_t0: int | None) -> int:
+    """Validates a flip step given by the user; `None` means no flip."""
+    if flip_t0 is None:
+        return NO_FLIP
+    if isinstance(flip_t0, bool) or not isinstance(flip_t0, int) or flip_t0 < 0:
+        raise ValueError(f"flip_t0 must be None (no flip) or an integer >= 0, got {flip_t0!r}")
+    return flip_t0
+
+
+def flipped_reward(raw_reward: jax.Array, t: jax.Array, flip_t0: jax.Array) -> jax.Array:
+    """`r'(s, t) = r(s)` for `t <= t0`, `-r(s)` for `t > t0`."""
+    return jnp.where(t > flip_t0, -raw_reward, raw_reward)
+
+
+def with_time_feature(task_obs: jax.Array, t: jax.Array) -> jax.Array:
+    """Appends `t / 1000` to the observation."""
+    feature = (t / TIME_FEATURE_SCALE).astype(task_obs.dtype)
+    return jnp.concatenate([task_obs, feature[None]])
+
+
+class BraxTask:
+    """A Brax environment seen as a `Task` (any Brax backend).
+
+    MJX and Brax rely on implicit rank promotion internally, so their calls run
+    with it allowed even where the caller (our tests) raises on it.
+    """
+
+    def __init__(self, name: str, backend: str, **kwargs: Any):
+        from brax import envs as brax_envs
+
+        self.name = name
+        self.brax_env = brax_envs.get_environment(name, backend=backend, **kwargs)
+        # Brax's `observation_size` runs a reset eagerly; the shape alone is enough.
+        shape = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape
+        self.observation_size = int(shape[-1])
+        self.action_size = int(self.brax_env.action_size)
+
+    def reset(self, key: jax.Array) -> Any:
+        with jax.numpy_rank_promotion("allow"):
+            return self.brax_env.reset(key)
+
+    def step(self, sim: Any, action: jax.Array):
+        with jax.numpy_rank_promotion("allow"):
+            nxt = self.brax_env.step(sim, action)
+        # Brax reports done for natural terminations only (we apply no Brax wrappers).
+        return nxt, nxt.obs, nxt.reward, nxt.done
+
+    def observe(self, sim: Any) -> jax.Array:
+        return sim.obs
+
+
+@struct.dataclass
+class ProbeState:
+    position: jax.Array  # int32 steps taken along the chain
+    context: jax.Array  # [1] drawn U(-1, 1) at reset, constant in an episode
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeTask:
+    """A tiny pure-JAX chain with closed-form values, for fast learning tests.
+
+    The agent walks `length` steps along a chain whatever it does; the episode
+    ends naturally after step `length` (never, if `length` is 0).  Each episode
+    draws a context `c ~ U(-1, 1)`; the observation is `[position / length, c]`
+    and the reward is
+
+        r = 1 - action_weight * mean((clip(a, -1, 1) - c / 2)**2),
+
+    so with `action_weight = 0` every reward is 1 and the H-step value of the
+    state at position `p` is `v^H = min(H, length - p)`; with `action_weight > 0`
+    a policy that reads the context does better (the best mean is `c / 2`).
+    """
+
+    length: int = 16
+    action_weight: float = 1.0
+    action_size: int = 1
+    observation_size: int = 2
+
+    def reset(self, key: jax.Array) -> ProbeState:
+        context = jax.random.uniform(key, (1,), minval=-1.0, maxval=1.0)
+        return ProbeState(position=jnp.zeros((), jnp.int32), context=context)
+
+    def observe(self, sim: ProbeState) -> jax.Array:
+        scale = float(max(self.length, 1))
+        return jnp.concatenate([(sim.position / scale)[None], sim.context]).astype(jnp.float32)
+
+    def step(self, sim: ProbeState, action: jax.Array):
+        error = jnp.clip(action, -1.0, 1.0) - 0.5 * sim.context
+        reward = 1.0 - self.action_weight * jnp.mean(jnp.square(error))
+        nxt = sim.replace(position=sim.position + 1)
+        natural = nxt.position >= self.length if self.length > 0 else jnp.zeros((), bool)
+        return nxt, self.observe(nxt), reward.astype(jnp.float32), natural.astype(jnp.float32)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Env:
+    """A task wrapped by the time feature, time limit, reward flip and auto-reset."""
+
+    task_name: str
+    task: Any
+    backend: str
+    time_limit: int = DEFAULT_TIME_LIMIT
+    default_flip_t0: int = NO_FLIP
+
+    @property
+    def observation_size(self) -> int:
+        return self.task.observation_size + 1
+
+    @property
+    def action_size(self) -> int:
+        return self.task.action_size
+
+    def reset(self, key: jax.Array, flip_t0: jax.Array | int | None = None) -> EnvState:
+        """A fresh random start state `S_0`; `flip_t0` overrides the env's default (may be traced)."""
+        key_task, key_next = jax.random.split(key)
+        sim = self.task.reset(key_task)
+        t = jnp.zeros((), jnp.int32)
+        t0 = self.default_flip_t0 if flip_t0 is None else flip_t0
+        zero = jnp.zeros((), jnp.float32)
+        return EnvState(
+            sim=sim,
+            obs=with_time_feature(self.task.observe(sim), t),
+            reward=zero,
+            raw_reward=zero,
+            done=zero,
+            t=t,
+            flip_t0=jnp.asarray(t0, jnp.int32),
+            key=key_next,
+        )
+
+    def _check_action(self, action: jax.Array, batch_dims: int) -> None:
+        want = (self.action_size,)
+        got = tuple(jnp.shape(action))
+        if len(got) != batch_dims + 1 or got[batch_dims:] != want:
+            shape = "[N, action_size]" if batch_dims else "[action_size]"
+            raise ValueError(
+                f"{self.task_name}: actions must have shape {shape} with action_size={self.action_size}, got {got}"
+            )
+
+    def transition(self, state: EnvState, action: jax.Array) -> EnvState:
+        """One step from `S_t` without auto-reset: `(S_{t+1}, R'_{t+1}, R_{t+1}, terminal)`."""
+        self._check_action(action, 0)
+        sim, task_obs, raw_reward, natural = self.task.step(state.sim, action)
+        t_next = state.t + 1
+        done = jnp.maximum(natural.astype(jnp.float32), (t_next >= self.time_limit).astype(jnp.float32))
+        raw_reward = raw_reward.astype(jnp.float32)
+        return state.replace(
+            sim=sim,
+            obs=with_time_feature(task_obs, t_next),
+            reward=flipped_reward(raw_reward, state.t, state.flip_t0),
+            raw_reward=raw_reward,
+            done=done,
+            t=t_next,
+        )
+
+    def step(self, state: EnvState, action: jax.Array) -> EnvState:
+        """`transition`, then a fresh random reset if the transition was terminal."""
+        key_reset, key_next = jax.random.split(state.key)
+        nxt = self.transition(state, action)
+        fresh = self.reset(key_reset, state.flip_t0)
+        keep = nxt.done > 0.5
+        merged = jax.tree.map(lambda a, b: jnp.where(keep, a, b), (fresh.sim, fresh.obs, fresh.t), (nxt.sim, nxt.obs, nxt.t))
+        return nxt.replace(sim=merged[0], obs=merged[1], t=merged[2], key=key_next)
+
+    def branch(self, state: EnvState, actions: jax.Array) -> EnvState:
+        """N successors of `S_t` (same `t`), one per row of `actions` [N, action_size].
+
+        Successors do not auto-reset; the main `state` is not changed (it is an
+        input of a pure function).  Leaves of the result have a leading axis N.
+        """
+        self._check_action(actions, 1)
+        return jax.vmap(self.transition, in_axes=(None, 0))(state, actions)
+
+
+def make_env(
+    task: str,
+    *,
+    backend: str = "mjx",
+    flip_t0: int | None = None,
+    time_limit: int = DEFAULT_TIME_LIMIT,
+    **task_kwargs: Any,
+) -> Env:
+    """The wrapped environment for `task` (SPEC §1).
+
+    `task` is one of the six MuJoCo tasks (Brax's environments, any Brax
+    backend by name) or `"probe"` (a pure-JAX chain, see `ProbeTask`; its
+    options go in `task_kwargs`).  `flip_t0` is the default flip step (None:
+    no flip; `flip_step(gamma)` gives the paper's); `reset` can override it
+    with a traced per-run value.
+    """
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
+    if isinstance(time_limit, bool) or not isinstance(time_limit, int) or time_limit < 1:
+        raise ValueError(f"time_limit must be an integer >= 1, got {time_limit!r}")
+    t0 = resolve_flip_t0(flip_t0)
+    if task == "probe":
+        raw = ProbeTask(**task_kwargs)
+    else:
+        raw = BraxTask(task, backend, **task_kwargs)
+    return Env(task_name=task, task=raw, backend=backend, time_limit=time_limit, default_flip_t0=t0)

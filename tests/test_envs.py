@@ -1,0 +1,188 @@
+"""SPEC §1: the tasks and the transforms (time feature, limit, flip, auto-reset, branch)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import discount_jax as dj
+from discount_jax import envs
+
+
+@pytest.mark.parametrize(
+    "gamma, t0", [(0.9, 29), (0.93, 42), (0.95, 59), (0.97, 99), (0.99, 299), (0.995, 598)]
+)
+def test_flip_step_matches_the_definition(gamma, t0):
+    assert dj.flip_step(gamma) == t0
+    # min{t : gamma^t < 0.05}, checked against the definition directly.
+    assert gamma**t0 < 0.05 <= gamma ** (t0 - 1)
+
+
+@pytest.mark.parametrize("gamma", [0.0, 1.0, -0.5, 1.5, float("nan"), "0.9", True])
+def test_flip_step_rejects_gamma_outside_open_unit_interval(gamma):
+    with pytest.raises(ValueError, match="gamma"):
+        dj.flip_step(gamma)
+
+
+def test_bad_task_backend_and_t0_raise_before_compiling():
+    with pytest.raises(ValueError, match="unknown task 'cheetah'.*halfcheetah"):
+        dj.make_env("cheetah")
+    with pytest.raises(ValueError, match="unknown backend 'warp'.*mjx"):
+        dj.make_env("halfcheetah", backend="warp")
+    with pytest.raises(ValueError, match="flip_t0 .*-1"):
+        dj.make_env("probe", flip_t0=-1)
+    with pytest.raises(ValueError, match="time_limit"):
+        dj.make_env("probe", time_limit=0)
+
+
+def test_wrong_action_shapes_raise():
+    env = dj.make_env("probe")
+    state = env.reset(jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match=r"shape \[action_size\].*got \(2,\)"):
+        env.step(state, jnp.zeros(2))
+    with pytest.raises(ValueError, match=r"shape \[N, action_size\].*got \(1,\)"):
+        env.branch(state, jnp.zeros(1))
+    with pytest.raises(ValueError, match=r"shape \[N, action_size\].*got \(3, 2\)"):
+        env.branch(state, jnp.zeros((3, 2)))
+
+
+def _scan_probe(env, key, n, flip_t0=None, actions=None):
+    state = env.reset(key, flip_t0)
+    actions = jnp.zeros((n, env.action_size)) if actions is None else actions
+
+    def step(s, a):
+        nxt = env.step(s, a)
+        return nxt, (s.t, s.obs, nxt)
+
+    return jax.lax.scan(step, state, actions)
+
+
+def test_time_feature_counts_steps_and_restarts_after_a_terminal():
+    env = dj.make_env("probe", length=7)
+    _, (t, obs, nxt) = jax.jit(lambda k: _scan_probe(env, k, 20))(jax.random.PRNGKey(1))
+    np.testing.assert_array_equal(t, np.arange(20) % 7)
+    np.testing.assert_allclose(obs[:, -1], (np.arange(20) % 7) / 1000.0)
+    np.testing.assert_array_equal(nxt.done, (np.arange(20) % 7 == 6).astype(np.float32))
+    assert obs.shape[-1] == env.observation_size == 3
+
+
+def test_time_limit_is_a_terminal_exactly_at_step_1000():
+    env = dj.make_env("probe", length=0)  # no natural termination
+    _, (t, _, nxt) = jax.jit(lambda k: _scan_probe(env, k, 2500))(jax.random.PRNGKey(2))
+    done_at = np.flatnonzero(np.asarray(nxt.done))
+    np.testing.assert_array_equal(done_at, [999, 1999])  # the 1000th and 2000th transitions
+    assert int(t[999]) == 999 and int(t[1000]) == 0
+    assert int(np.max(t)) == 999
+
+
+def test_flipped_reward_is_minus_raw_reward_after_t0():
+    env = dj.make_env("probe", length=0)
+    actions = jax.random.normal(jax.random.PRNGKey(3), (40, 1))
+    _, (t, _, nxt) = jax.jit(lambda k: _scan_probe(env, k, 40, flip_t0=12, actions=actions))(jax.random.PRNGKey(4))
+    t, reward, raw = np.asarray(t), np.asarray(nxt.reward), np.asarray(nxt.raw_reward)
+    assert np.all(raw != 0)
+    np.testing.assert_array_equal(reward[t <= 12], raw[t <= 12])
+    np.testing.assert_array_equal(reward[t > 12], -raw[t > 12])
+    # No flip by default: r' = r everywhere.
+    _, (_, _, plain) = jax.jit(lambda k: _scan_probe(dj.make_env("probe", length=0), k, 40))(jax.random.PRNGKey(4))
+    np.testing.assert_array_equal(plain.reward, plain.raw_reward)
+
+
+def test_flip_t0_can_be_traced_per_run_under_vmap():
+    env = dj.make_env("probe", length=0)
+    t0s = jnp.array([3, 10, envs.NO_FLIP], jnp.int32)
+    run = jax.jit(jax.vmap(lambda k, t0: _scan_probe(env, k, 20, flip_t0=t0)[1]))
+    t, _, nxt = run(jax.random.split(jax.random.PRNGKey(5), 3), t0s)
+    flipped = np.asarray(nxt.reward) == -np.asarray(nxt.raw_reward)
+    np.testing.assert_array_equal(flipped, np.asarray(t) > np.asarray(t0s)[:, None])
+
+
+def test_auto_reset_is_fresh_across_episodes_and_keys():
+    env = dj.make_env("probe", length=3)
+    run = jax.jit(jax.vmap(lambda k: _scan_probe(env, k, 30)[1]))
+    t, obs, _ = run(jax.random.split(jax.random.PRNGKey(6), 2))
+    starts = np.asarray(obs[:, np.asarray(t[0]) == 0, 1])  # the context of each episode start
+    assert starts.shape == (2, 10)
+    assert len(np.unique(starts[0])) == 10  # a new random start every episode
+    assert not np.any(np.isin(starts[0], starts[1]))  # and different across keys
+
+
+def test_branch_with_the_taken_action_reproduces_step_and_leaves_state_alone():
+    env = dj.make_env("probe", length=5, flip_t0=2)
+    state = env.reset(jax.random.PRNGKey(7))
+    for _ in range(3):
+        state = env.step(state, jnp.array([0.3]))
+    before = jax.tree.map(np.asarray, state)
+    actions = jnp.array([[0.1], [-0.4], [0.9]])
+    successors = jax.jit(env.branch)(state, actions)
+    jax.tree.map(np.testing.assert_array_equal, jax.tree.map(np.asarray, state), before)
+    assert successors.obs.shape == (3, env.observation_size)
+    np.testing.assert_array_equal(successors.t, [4, 4, 4])
+    stepped = jax.jit(env.step)(state, actions[1])
+    np.testing.assert_array_equal(successors.obs[1], stepped.obs)
+    np.testing.assert_array_equal(successors.reward[1], stepped.reward)
+    np.testing.assert_array_equal(successors.raw_reward[1], stepped.raw_reward)
+    assert float(stepped.reward) == -float(stepped.raw_reward)  # t = 3 > t0 = 2
+    assert len(np.unique(np.asarray(successors.raw_reward))) == 3
+
+
+def test_branch_successors_do_not_auto_reset():
+    env = dj.make_env("probe", length=2)
+    state = env.step(env.reset(jax.random.PRNGKey(8)), jnp.zeros(1))  # t = 1, next step terminal
+    successors = env.branch(state, jnp.zeros((2, 1)))
+    np.testing.assert_array_equal(successors.done, [1.0, 1.0])
+    np.testing.assert_array_equal(successors.t, [2, 2])  # the terminal state, not a reset
+    stepped = env.step(state, jnp.zeros(1))
+    assert int(stepped.t) == 0 and float(stepped.done) == 1.0
+
+
+@pytest.fixture(scope="module")
+def cheetah_rollout():
+    """One compiled MJX program for every halfcheetah check: 12 steps, episodes of 5, branching at each."""
+    env = dj.make_env("halfcheetah", time_limit=5, flip_t0=2)
+
+    def rollout(key):
+        state = env.reset(key)
+        actions = jax.random.uniform(jax.random.PRNGKey(0), (12, env.action_size), minval=-1, maxval=1)
+
+        def step(s, a):
+            branched = env.branch(s, jnp.stack([a, -a]))
+            nxt = env.step(s, a)
+            return nxt, (s.t, s.sim.pipeline_state.qpos, branched, nxt)
+
+        return jax.lax.scan(step, state, actions)[1]
+
+    keys = jax.random.split(jax.random.PRNGKey(9), 2)
+    return env, jax.device_get(jax.jit(jax.vmap(rollout))(keys))
+
+
+def test_mujoco_task_steps_under_jit_and_vmap(cheetah_rollout):
+    env, (t, qpos, branched, nxt) = cheetah_rollout
+    assert env.observation_size == 18 and env.action_size == 6
+    np.testing.assert_array_equal(t[0], np.arange(12) % 5)
+    np.testing.assert_array_equal(nxt.done[0], (np.arange(12) % 5 == 4).astype(np.float32))
+    assert np.all(np.isfinite(nxt.obs))
+    # Reward flip on a real task: t0 = 2.
+    flipped = t[0] > 2
+    np.testing.assert_array_equal(nxt.reward[0][flipped], -nxt.raw_reward[0][flipped])
+    np.testing.assert_array_equal(nxt.reward[0][~flipped], nxt.raw_reward[0][~flipped])
+
+
+def test_mujoco_auto_reset_draws_fresh_start_states(cheetah_rollout):
+    _, (t, qpos, _, _) = cheetah_rollout
+    starts = qpos[:, t[0] == 0]  # [keys, episodes, nq]
+    assert starts.shape[1] == 3
+    assert not np.allclose(starts[0, 0], starts[0, 1]) and not np.allclose(starts[0, 1], starts[0, 2])
+    assert not np.allclose(starts[0], starts[1])
+
+
+def test_mujoco_branch_reproduces_step(cheetah_rollout):
+    # The same computation compiled batched (branch) and unbatched (step): XLA may
+    # fuse it differently, so equality is to float32 rounding (seen: 1 ulp), not bitwise.
+    _, (t, _, branched, nxt) = cheetah_rollout
+    live = nxt.done[0] == 0
+    np.testing.assert_allclose(branched.obs[0, live, 0], nxt.obs[0, live], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(branched.reward[0, :, 0], nxt.reward[0], rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(branched.done[0, :, 0], nxt.done[0])
+    np.testing.assert_array_equal(branched.t[0, :, 0], t[0] + 1)
+    assert not np.allclose(branched.obs[0, :, 1], branched.obs[0, :, 0])  # the other action differs
