@@ -1,0 +1,101 @@
+"""`discount_jax.run`: one configuration, vmapped over seeds, as a tidy DataFrame."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any, Sequence
+
+import jax
+import numpy as np
+import pandas as pd
+
+from discount_jax import config as cfg
+from discount_jax.train import make_train
+
+STATIC_FIELDS = tuple(f.name for f in dataclasses.fields(cfg.StaticConfig))
+HPARAM_KWARGS = (
+    "gamma_actor", "gamma_critic", "gamma", "horizon", "fhtd_param", "n_extra", "lr_actor",
+    "critic_lr_ratio", "flip_t0", "gae_lambda", "kl_threshold", "clip_epsilon",
+)  # fmt: skip
+
+
+def resolve_seeds(seeds: int | Sequence[int]) -> list[int]:
+    """`seeds` is a count (seeds 0..n-1) or an explicit list of non-negative integers."""
+    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
+        if seeds < 1:
+            raise ValueError(f"seeds must be >= 1 (a count) or a non-empty list of seeds, got {seeds!r}")
+        return list(range(int(seeds)))
+    seeds = list(seeds)
+    if not seeds or any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 for s in seeds):
+        raise ValueError(f"seeds must be a count >= 1 or a non-empty list of integers >= 0, got {seeds!r}")
+    return [int(s) for s in seeds]
+
+
+def seed_keys(seeds: Sequence[int]) -> jax.Array:
+    return jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds])
+
+
+def metrics_frame(metrics: dict[str, Any], seeds: Sequence[int], extra: dict[str, Any] | None = None) -> pd.DataFrame:
+    """Per-iteration metrics `[seed, iteration]` to rows `(seed, iteration, metric..., extra...)`."""
+    arrays = {k: np.asarray(v) for k, v in metrics.items()}
+    n_seeds, n_iter = next(iter(arrays.values())).shape[:2]
+    frame = pd.DataFrame(
+        {
+            "seed": np.repeat(np.asarray(seeds), n_iter),
+            "iteration": np.tile(np.arange(1, n_iter + 1), n_seeds),
+            **{k: v.reshape(n_seeds * n_iter) for k, v in arrays.items()},
+        }
+    )
+    for key, value in (extra or {}).items():
+        frame[key] = value
+    return frame
+
+
+def split_kwargs(kwargs: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Separates static options from hyper-parameters; unknown names are an error."""
+    static, hp = {}, {}
+    for key, value in kwargs.items():
+        if key in STATIC_FIELDS:
+            static[key] = value
+        elif key in HPARAM_KWARGS:
+            hp[key] = value
+        else:
+            allowed = ", ".join(sorted(set(STATIC_FIELDS + HPARAM_KWARGS) - {"task", "total_steps"}))
+            raise ValueError(f"unknown option {key!r}; allowed: {allowed}")
+    return static, hp
+
+
+def run(
+    task: str,
+    *,
+    algorithm: str = "ppo",
+    seeds: int | Sequence[int] = 1,
+    total_steps: int = 2_000_000,
+    **options: Any,
+) -> pd.DataFrame:
+    """Trains one configuration for each seed in one compiled program; one row per (seed, iteration).
+
+    `options` are static options (`rollout_length`, `num_envs`, `h_max`, ... of
+    `StaticConfig`) or hyper-parameters (`gamma_critic`, `horizon`, ... of
+    `hparams`).  `h_max`/`n_max`/`flip` default to what the configuration needs.
+    """
+    static_kw, hp_kw = split_kwargs(options)
+    hp = cfg.hparams(algorithm, **hp_kw)
+    if algorithm == "ppo_fhtd":
+        static_kw.setdefault("h_max", int(hp.horizon) if int(hp.fhtd_param) == 1 else 1024)
+    if algorithm == "ppo_td_ex":
+        static_kw.setdefault("n_max", int(hp.n_extra))
+    static_kw.setdefault("flip", hp_kw.get("flip_t0") is not None)
+    static = cfg.StaticConfig(task=task, total_steps=total_steps, **static_kw)
+    cfg.check_hparams(hp, static)
+    seed_list = resolve_seeds(seeds)
+    train = jax.jit(jax.vmap(make_train(static), in_axes=(None, 0)))
+    start = time.perf_counter()
+    _, metrics = train(cfg.as_arrays(hp), seed_keys(seed_list))
+    metrics = jax.device_get(metrics)
+    wall = time.perf_counter() - start
+    row = cfg.hparams_table(hp)[0]
+    frame = metrics_frame(metrics, seed_list, {"task": task, **row})
+    frame.attrs.update(static=dataclasses.asdict(static), wall_time_s=wall)
+    return frame

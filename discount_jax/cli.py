@@ -1,0 +1,144 @@
+"""The `discount-jax` command: train, sweep, plot, mrp, bench."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from discount_jax import config as cfg
+from discount_jax import envs
+
+
+def _add_train(sub) -> None:
+    p = sub.add_parser("train", help="train one configuration over several seeds and write its table")
+    p.add_argument("--task", required=True, help=f"one of {', '.join(envs.TASKS)}")
+    p.add_argument("--algorithm", default="ppo", help=f"one of {', '.join(cfg.ALGORITHMS)}")
+    p.add_argument("--seeds", type=int, default=1, help="number of seeds (0..n-1), one compiled program")
+    p.add_argument("--total-steps", type=int, default=2_000_000)
+    p.add_argument("--rollout-length", type=int, default=2048)
+    p.add_argument("--num-envs", type=int, default=1)
+    p.add_argument("--num-minibatches", type=int, default=32)
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--backend", default="mjx")
+    p.add_argument("--gamma-actor", type=float, default=1.0)
+    p.add_argument("--gamma-critic", type=float, default=0.99)
+    p.add_argument("--gamma", type=float, default=None, help="objective discount (default: gamma-critic)")
+    p.add_argument("--horizon", type=int, default=1)
+    p.add_argument("--fhtd-param", type=int, default=1)
+    p.add_argument("--n-extra", type=int, default=0)
+    p.add_argument("--lr-actor", type=float, default=3e-4)
+    p.add_argument("--critic-lr-ratio", type=float, default=3.0)
+    p.add_argument("--flip", action="store_true", help="flip rewards after t0 = flip_step(gamma)")
+    p.add_argument("--flip-t0", type=int, default=None, help="explicit flip step (implies --flip)")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--format", choices=("csv", "parquet"), default="csv")
+    p.add_argument("--force", action="store_true", help="write into an existing non-empty directory")
+
+
+def _train(args: argparse.Namespace) -> int:
+    from discount_jax import api, results
+
+    gamma = args.gamma if args.gamma is not None else args.gamma_critic
+    flip_t0 = args.flip_t0
+    if flip_t0 is None and args.flip:
+        flip_t0 = envs.flip_step(gamma)
+    out = results.prepare_out_dir(args.out, force=args.force)
+    options = dict(
+        rollout_length=args.rollout_length, num_envs=args.num_envs, num_minibatches=args.num_minibatches,
+        epochs=args.epochs, backend=args.backend, gamma_actor=args.gamma_actor, gamma_critic=args.gamma_critic,
+        gamma=gamma, horizon=args.horizon, fhtd_param=args.fhtd_param, n_extra=args.n_extra,
+        lr_actor=args.lr_actor, critic_lr_ratio=args.critic_lr_ratio, flip_t0=flip_t0,
+    )  # fmt: skip
+    start = time.perf_counter()
+    frame = api.run(args.task, algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)
+    results.atomic_write_table(out / f"results.{args.format}", frame)
+    results.atomic_write_json(
+        out / "config.json",
+        {
+            "command": "train",
+            "task": args.task,
+            "algorithm": args.algorithm,
+            "seeds": args.seeds,
+            "static": frame.attrs["static"],
+            "hparams": {k: frame[k].iloc[0] for k in api.HPARAM_KWARGS if k in frame},
+            "versions": results.package_versions(),
+            "device": results.device_description(),
+            "wall_time_s": time.perf_counter() - start,
+            "train_time_s": frame.attrs["wall_time_s"],
+        },
+    )
+    last = frame[frame.iteration == frame.iteration.max()]
+    print(f"wrote {out}: {len(frame)} rows; final mean episode_return {last.episode_return.mean():.3f}")
+    return 0
+
+
+def _add_mrp(sub) -> None:
+    p = sub.add_parser("mrp", help="the chain-MRP representation-error experiment (SPEC §7)")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--trials", type=int, default=10_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--force", action="store_true")
+
+
+def _mrp(args: argparse.Namespace) -> int:
+    from discount_jax import mrp
+
+    mrp.mrp_main(str(args.out), trials=args.trials, seed=args.seed, force=args.force)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _add_plot(sub) -> None:
+    p = sub.add_parser("plot", help="paper-style figures (PNG) from a results directory")
+    p.add_argument("dir", type=Path)
+    p.add_argument("--force", action="store_true", help="overwrite existing figures")
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from discount_jax import plots
+
+    for path in plots.plot_dir(args.dir, force=args.force):
+        print(f"wrote {path}")
+    return 0
+
+
+COMMANDS = {"train": (_add_train, _train), "mrp": (_add_mrp, _mrp), "plot": (_add_plot, _plot)}
+
+
+def register(name: str, add, handler) -> None:
+    """Adds a subcommand (used by modules that bring their own, e.g. the sweep)."""
+    COMMANDS[name] = (add, handler)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="discount-jax", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add, _ in COMMANDS.values():
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    _load_optional_commands()
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command][1](args)
+    except (ValueError, FileExistsError) as error:
+        print(f"discount-jax {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+def _load_optional_commands() -> None:
+    for module in ("discount_jax.sweep", "discount_jax.bench"):
+        try:
+            __import__(module)
+        except ModuleNotFoundError as error:
+            if error.name != module:
+                raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

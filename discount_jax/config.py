@@ -1,0 +1,244 @@
+"""Static configuration (shapes and loop lengths) and the traced hyper-parameters.
+
+Everything the paper varies is a field of `HParams`, a pytree of arrays, so a
+grid of configurations is one `vmap` axis.  `StaticConfig` holds only what sets
+shapes or loop lengths; two programs with equal `StaticConfig` share one
+compilation.  Validation happens here, on concrete values, before anything is
+traced or compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from discount_jax import envs
+
+ALGORITHMS = ("ppo", "ppo_td", "ppo_td_ex", "ppo_fhtd", "dis_ppo", "aux_ppo")
+PPO, PPO_TD, PPO_TD_EX, PPO_FHTD, DIS_PPO, AUX_PPO = range(len(ALGORITHMS))
+MC_TARGET_ALGORITHMS = (PPO, DIS_PPO, AUX_PPO)
+
+
+@dataclasses.dataclass(frozen=True)
+class StaticConfig:
+    """Shapes and loop lengths of one compiled program (hashable).
+
+    `h_max` is the number of FHTD heads (0: the program has no FHTD run) and
+    `n_max` the number of branch successors per step (0: no PPO-TD-Ex run).
+    `flip` says whether the program's runs use the reward flip; the per-run
+    `t0` itself is a hyper-parameter.
+    """
+
+    task: str = "halfcheetah"
+    total_steps: int = 2_000_000
+    backend: str = "mjx"
+    rollout_length: int = 2048
+    num_envs: int = 1
+    epochs: int = 10
+    num_minibatches: int = 32
+    hidden_sizes: tuple[int, ...] = (64, 64)
+    h_max: int = 0
+    n_max: int = 0
+    flip: bool = False
+    time_limit: int = envs.DEFAULT_TIME_LIMIT
+    episode_window: int = 100
+    metric_window: int = 10
+    task_kwargs: tuple[tuple[str, Any], ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.task not in envs.TASKS:
+            raise ValueError(f"unknown task {self.task!r}; allowed: {', '.join(envs.TASKS)}")
+        if self.backend not in envs.BACKENDS:
+            raise ValueError(f"unknown backend {self.backend!r}; allowed: {', '.join(envs.BACKENDS)}")
+        for name in ("rollout_length", "num_envs", "epochs", "num_minibatches", "time_limit", "metric_window"):
+            _check_int(name, getattr(self, name), low=1)
+        _check_int("h_max", self.h_max, low=0)
+        _check_int("n_max", self.n_max, low=0)
+        _check_int("episode_window", self.episode_window, low=self.metric_window)
+        if self.batch_size % self.num_minibatches:
+            raise ValueError(
+                f"rollout_length * num_envs = {self.batch_size} must be a multiple of "
+                f"num_minibatches = {self.num_minibatches}"
+            )
+        _check_int("total_steps", self.total_steps, low=1)
+        if self.total_steps % self.batch_size:
+            raise ValueError(
+                f"total_steps = {self.total_steps} must be a multiple of the steps per iteration "
+                f"(rollout_length * num_envs = {self.batch_size})"
+            )
+        if not self.hidden_sizes or any(not isinstance(h, int) or h < 1 for h in self.hidden_sizes):
+            raise ValueError(f"hidden_sizes must be a non-empty tuple of positive integers, got {self.hidden_sizes!r}")
+
+    @property
+    def batch_size(self) -> int:
+        """Transitions per iteration (branch successors not counted)."""
+        return self.rollout_length * self.num_envs
+
+    @property
+    def minibatch_size(self) -> int:
+        return self.batch_size // self.num_minibatches
+
+    @property
+    def num_iterations(self) -> int:
+        return self.total_steps // self.batch_size
+
+    def make_env(self) -> envs.Env:
+        return envs.make_env(self.task, backend=self.backend, time_limit=self.time_limit, **dict(self.task_kwargs))
+
+
+def _check_int(name: str, value: Any, *, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+@struct.dataclass
+class HParams:
+    """Traced hyper-parameters of one run (or, stacked, of a grid of runs).
+
+    `gamma_actor` weights the actor terms by `gamma_actor**t` (DisPPO: the
+    whole loss; AuxPPO: `gamma**t` on the main head, `1 - gamma**t` on the aux
+    head); `gamma` is the objective's discount, used for the discounted-return
+    metric.  `horizon` and `fhtd_param` matter only for PPO-FHTD, `n_extra`
+    only for PPO-TD-Ex.  `flip_t0` is the reward flip step (`envs.NO_FLIP`:
+    none).
+    """
+
+    algorithm: jax.Array
+    gamma_actor: jax.Array
+    gamma_critic: jax.Array
+    gamma: jax.Array
+    horizon: jax.Array
+    fhtd_param: jax.Array
+    n_extra: jax.Array
+    lr_actor: jax.Array
+    critic_lr_ratio: jax.Array
+    flip_t0: jax.Array
+    gae_lambda: jax.Array
+    kl_threshold: jax.Array
+    clip_epsilon: jax.Array
+
+    @property
+    def lr_critic(self) -> jax.Array:
+        return self.lr_actor * self.critic_lr_ratio
+
+
+INT_FIELDS = ("algorithm", "horizon", "fhtd_param", "n_extra", "flip_t0")
+HPARAM_FIELDS = tuple(f.name for f in dataclasses.fields(HParams))
+
+
+def hparams(
+    algorithm: str = "ppo",
+    *,
+    gamma_actor: float = 1.0,
+    gamma_critic: float = 0.99,
+    gamma: float | None = None,
+    horizon: int = 1,
+    fhtd_param: int = 1,
+    n_extra: int = 0,
+    lr_actor: float = 3e-4,
+    critic_lr_ratio: float = 3.0,
+    flip_t0: int | None = None,
+    gae_lambda: float = 0.0,
+    kl_threshold: float = 1.5 * 0.01,
+    clip_epsilon: float = 0.2,
+) -> HParams:
+    """One run's hyper-parameters from readable values (the paper's defaults).
+
+    `gamma` (objective discount, for the discounted-return metric) defaults to
+    `gamma_critic`.  `flip_t0=None` is no flip; `envs.flip_step(gamma)` gives
+    the paper's `t0`.  The KL gate skips the actor step when the approximate KL
+    exceeds `kl_threshold` (1.5 x 0.01, the reference's choice; the paper says
+    0.01).
+    """
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
+    values = dict(
+        algorithm=ALGORITHMS.index(algorithm),
+        gamma_actor=gamma_actor,
+        gamma_critic=gamma_critic,
+        gamma=gamma_critic if gamma is None else gamma,
+        horizon=horizon,
+        fhtd_param=fhtd_param,
+        n_extra=n_extra,
+        lr_actor=lr_actor,
+        critic_lr_ratio=critic_lr_ratio,
+        flip_t0=envs.resolve_flip_t0(flip_t0),
+        gae_lambda=gae_lambda,
+        kl_threshold=kl_threshold,
+        clip_epsilon=clip_epsilon,
+    )
+    hp = HParams(**{k: np.asarray(v, np.int32 if k in INT_FIELDS else np.float32) for k, v in values.items()})
+    check_hparams(hp)
+    return hp
+
+
+def stack_hparams(grid: Sequence[HParams]) -> HParams:
+    """Stacks single-run hyper-parameters into a grid with a leading axis."""
+    if not grid:
+        raise ValueError("stack_hparams needs at least one configuration")
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *grid)
+
+
+def _bad(name: str, values: np.ndarray, ok: np.ndarray, allowed: str) -> None:
+    if not np.all(ok):
+        bad = np.asarray(values)[~ok] if np.ndim(values) else values
+        index = np.argwhere(~ok)[0].tolist() if np.ndim(values) else []
+        where = f" (grid index {index})" if index else ""
+        raise ValueError(f"{name} = {np.ravel(bad)[0]!r}{where} is not allowed: {allowed}")
+
+
+def check_hparams(hp: HParams, static: StaticConfig | None = None) -> None:
+    """Raises ValueError naming the first invalid value (single run or stacked grid).
+
+    With `static`, also checks the bounds that the program's shapes set:
+    `1 <= horizon <= h_max` for FHTD runs, `0 <= n_extra <= n_max` for TD-Ex runs,
+    and that a flip `t0` is given only to a program built with `flip=True`.
+    """
+    leaves = {name: np.asarray(getattr(hp, name)) for name in HPARAM_FIELDS}
+    if any(isinstance(v, jax.core.Tracer) for v in leaves.values()):
+        raise TypeError("check_hparams needs concrete values, not traced ones")
+    alg = leaves["algorithm"]
+    _bad("algorithm", alg, (alg >= 0) & (alg < len(ALGORITHMS)), f"ids 0..{len(ALGORITHMS) - 1} = {ALGORITHMS}")
+    for name in ("gamma_actor", "gamma_critic", "gamma", "gae_lambda"):
+        v = leaves[name]
+        _bad(name, v, np.isfinite(v) & (v >= 0) & (v <= 1), "a number in [0, 1]")
+    for name in ("lr_actor", "critic_lr_ratio", "kl_threshold", "clip_epsilon"):
+        v = leaves[name]
+        _bad(name, v, np.isfinite(v) & (v > 0), "a number > 0")
+    fhtd = alg == PPO_FHTD
+    tdex = alg == PPO_TD_EX
+    h, p, n = leaves["horizon"], leaves["fhtd_param"], leaves["n_extra"]
+    _bad("horizon", h, h >= 1, "an integer >= 1")
+    _bad("fhtd_param", p, (p == 1) | (p == 2), "1 or 2")
+    _bad("n_extra", n, n >= 0, "an integer >= 0")
+    _bad("n_extra", n, tdex | (n == 0), "0 unless the algorithm is ppo_td_ex")
+    t0 = leaves["flip_t0"]
+    _bad("flip_t0", t0, t0 >= 0, "an integer >= 0 (or None for no flip)")
+    if static is None:
+        return
+    _bad("horizon", h, ~fhtd | (h <= static.h_max), f"<= h_max = {static.h_max} of the static config for ppo_fhtd")
+    _bad("n_extra", n, ~tdex | (n <= static.n_max), f"<= n_max = {static.n_max} of the static config")
+    if not static.flip:
+        _bad("flip_t0", t0, t0 == envs.NO_FLIP, "None unless the static config has flip=True")
+
+
+def hparams_table(hp: HParams) -> list[dict[str, Any]]:
+    """Readable per-configuration rows of a (stacked or single) HParams."""
+    leaves = {name: np.atleast_1d(np.asarray(getattr(hp, name))) for name in HPARAM_FIELDS}
+    rows = []
+    for i in range(len(leaves["algorithm"])):
+        row = {name: leaves[name][i].item() for name in HPARAM_FIELDS}
+        row["algorithm"] = ALGORITHMS[row["algorithm"]]
+        row["flip_t0"] = None if row["flip_t0"] == envs.NO_FLIP else row["flip_t0"]
+        rows.append(row)
+    return rows
+
+
+def as_arrays(hp: HParams) -> HParams:
+    """Device arrays with the dtypes the program expects."""
+    return jax.tree.map(jnp.asarray, hp)

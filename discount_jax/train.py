@@ -1,0 +1,207 @@
+"""`make_train(static) -> train(hparams, key)`: every iteration of a run in one compiled program (SPEC §3).
+
+One iteration: roll out `K` steps (plus branch successors for TD-Ex), compute
+MC returns and advantages once, then `epochs x num_minibatches` updates of the
+critic (always) and the actor (unless the KL gate closes).  Iterations are a
+`lax.scan`; seeds and grids are `vmap`s of `train` by the caller.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+from jax import lax
+
+from discount_jax import config as cfg
+from discount_jax import losses, networks, targets
+from discount_jax.episodes import EpisodeStats
+
+
+@struct.dataclass
+class TrainState:
+    actor_params: Any
+    critic_params: Any
+    actor_opt: Any
+    critic_opt: Any
+    normalizer: networks.Normalizer
+    env_state: Any  # EnvState with leading axis [num_envs]
+    obs: jax.Array  # [num_envs, obs] normalised current observation
+    episodes: EpisodeStats
+    key: jax.Array
+    iteration: jax.Array  # int32 iterations completed
+    diverged: jax.Array  # bool: parameters or losses became non-finite
+    diverged_at: jax.Array  # int32 iteration of divergence (-1: never)
+
+
+class Trainer(NamedTuple):
+    """The pieces of a run: `init(hp, key)`, `iterate(state, hp)` (one iteration), `train(hp, key)`."""
+
+    static: cfg.StaticConfig
+    init: Callable
+    iterate: Callable
+    train: Callable
+    run_iterations: Callable
+
+
+def _optimizers(hp: cfg.HParams):
+    # Adam with traced learning rates (optax closes over the array).
+    return optax.adam(hp.lr_actor), optax.adam(hp.lr_critic)
+
+
+def _all_finite(tree) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
+
+
+def make_trainer(static: cfg.StaticConfig) -> Trainer:
+    """Builds the pure functions of a run for one static configuration."""
+    env = static.make_env()
+    actor = networks.Actor(env.action_size, static.hidden_sizes)
+    critic = networks.Critic(static.h_max, static.hidden_sizes)
+    n_envs, n_max, h_max = static.num_envs, static.n_max, static.h_max
+    batch_env_reset = jax.vmap(env.reset, in_axes=(0, None))
+    batch_env_step = jax.vmap(env.step)
+    batch_branch = jax.vmap(env.branch)
+
+    def init(hp: cfg.HParams, key: jax.Array) -> TrainState:
+        key_actor, key_critic, key_env, key_run = jax.random.split(key, 4)
+        env_state = batch_env_reset(jax.random.split(key_env, n_envs), hp.flip_t0)
+        normalizer = networks.Normalizer.create(env.observation_size).update(env_state.obs)
+        dummy = jnp.zeros((env.observation_size,), jnp.float32)
+        actor_params = networks.sync_aux_head(actor.init(key_actor, dummy))
+        critic_params = critic.init(key_critic, dummy)
+        actor_tx, critic_tx = _optimizers(hp)
+        return TrainState(
+            actor_params=actor_params,
+            critic_params=critic_params,
+            actor_opt=actor_tx.init(actor_params),
+            critic_opt=critic_tx.init(critic_params),
+            normalizer=normalizer,
+            env_state=env_state,
+            obs=normalizer.normalize(env_state.obs),
+            episodes=EpisodeStats.create(n_envs, static.episode_window),
+            key=key_run,
+            iteration=jnp.zeros((), jnp.int32),
+            diverged=jnp.zeros((), bool),
+            diverged_at=jnp.full((), -1, jnp.int32),
+        )
+
+    def rollout_step(carry, _, hp: cfg.HParams, actor_params):
+        env_state, obs, normalizer, episodes, key = carry
+        key_action, key_extra, key = jax.random.split(key, 3)
+        mean, std, _, _ = actor.apply(actor_params, obs)
+        action = mean + std * jax.random.normal(key_action, mean.shape)
+        log_prob = networks.gaussian_log_prob(action, mean, std)
+        if n_max:
+            noise = jax.random.normal(key_extra, (n_envs, n_max, env.action_size))
+            successors = batch_branch(env_state, mean[:, None] + std[:, None] * noise)
+            # Branch successors see the current statistics and never update them.
+            extra = (successors.reward, 1.0 - successors.done, normalizer.normalize(successors.obs))
+        else:
+            empty = jnp.zeros((n_envs, 0), jnp.float32)
+            extra = (empty, empty, jnp.zeros((n_envs, 0, env.observation_size), jnp.float32))
+        nxt = batch_env_step(env_state, action)
+        normalizer = normalizer.update(nxt.obs)
+        next_obs = normalizer.normalize(nxt.obs)
+        episodes = episodes.update(nxt.raw_reward, nxt.reward, nxt.done, env_state.t, hp.gamma)
+        stored = (obs, action, log_prob, nxt.reward, 1.0 - nxt.done, env_state.t) + extra
+        return (nxt, next_obs, normalizer, episodes, key), stored
+
+    def make_batch(state: TrainState, hp: cfg.HParams, stored) -> losses.Transitions:
+        """Targets and advantages computed once per iteration, flattened to `[K * num_envs]`."""
+        obs, action, log_prob, reward, mask, t, extra_reward, extra_mask, extra_obs = stored
+        all_obs = jnp.concatenate([obs, state.obs[None]], axis=0)  # [K + 1, E, obs]
+        value, heads = critic.apply(state.critic_params, all_obs)
+        mc_return = targets.mc_returns(reward, mask, value[-1], hp.gamma_critic)
+        horizon_value = value
+        if h_max:
+            horizon_value = jnp.where(hp.algorithm == cfg.PPO_FHTD, targets.select_head(heads, hp.horizon), value)
+        # TD-Ex and FHTD use the undiscounted delta for the actor; the rest delta(gamma_critic).
+        undiscounted = losses.is_algorithm(hp, cfg.PPO_TD_EX, cfg.PPO_FHTD)
+        adv_gamma = jnp.where(undiscounted, 1.0, hp.gamma_critic)
+        delta = targets.td_errors(reward, mask, horizon_value[:-1], horizon_value[1:], adv_gamma)
+        advantage = targets.normalize_advantages(targets.gae(delta, mask, adv_gamma, hp.gae_lambda))
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])
+        return losses.Transitions(
+            obs=flat(obs), action=flat(action), log_prob=flat(log_prob), reward=flat(reward), mask=flat(mask),
+            next_obs=flat(all_obs[1:]), t=flat(t), mc_return=flat(mc_return), advantage=flat(advantage),
+            extra_reward=flat(extra_reward), extra_mask=flat(extra_mask), extra_next_obs=flat(extra_obs),
+        )  # fmt: skip
+
+    def update_step(carry, minibatch: losses.Transitions, hp: cfg.HParams):
+        actor_params, critic_params, actor_opt, critic_opt = carry
+        actor_tx, critic_tx = _optimizers(hp)
+        (c_loss, _), c_grads = jax.value_and_grad(losses.critic_loss, has_aux=True)(
+            critic_params, critic.apply, minibatch, hp, h_max
+        )
+        c_updates, critic_opt = critic_tx.update(c_grads, critic_opt, critic_params)
+        critic_params = optax.apply_updates(critic_params, c_updates)
+        (a_loss, kl), a_grads = jax.value_and_grad(losses.actor_loss, has_aux=True)(
+            actor_params, actor.apply, minibatch, hp
+        )
+        a_updates, new_actor_opt = actor_tx.update(a_grads, actor_opt, actor_params)
+        new_actor_params = optax.apply_updates(actor_params, a_updates)
+        skip = kl > hp.kl_threshold  # the KL gate stops the actor, never the critic
+        keep = lambda old, new: jax.tree.map(lambda o, n: jnp.where(skip, o, n), old, new)
+        carry = (keep(actor_params, new_actor_params), critic_params, keep(actor_opt, new_actor_opt), critic_opt)
+        return carry, (c_loss, a_loss, kl, skip.astype(jnp.float32))
+
+    def epoch(carry, key, hp: cfg.HParams, batch: losses.Transitions):
+        order = jax.random.permutation(key, static.batch_size)
+        shuffled = jax.tree.map(lambda x: x[order].reshape((static.num_minibatches, -1) + x.shape[1:]), batch)
+        return lax.scan(lambda c, mb: update_step(c, mb, hp), carry, shuffled)
+
+    def iterate(state: TrainState, hp: cfg.HParams) -> tuple[TrainState, dict]:
+        key_rollout, key_epochs, key = jax.random.split(state.key, 3)
+        actor_params = networks.sync_aux_head(state.actor_params)  # AuxPPO: theta' <- theta
+        carry = (state.env_state, state.obs, state.normalizer, state.episodes, key_rollout)
+        step = lambda c, x: rollout_step(c, x, hp, actor_params)
+        (env_state, obs, normalizer, episodes, _), stored = lax.scan(step, carry, None, static.rollout_length)
+        rolled = state.replace(env_state=env_state, obs=obs, normalizer=normalizer, episodes=episodes)
+        batch = make_batch(rolled, hp, stored)
+        params = (actor_params, state.critic_params, state.actor_opt, state.critic_opt)
+        epoch_keys = jax.random.split(key_epochs, static.epochs)
+        params, (c_loss, a_loss, kl, skipped) = lax.scan(lambda c, k: epoch(c, k, hp, batch), params, epoch_keys)
+        finite = _all_finite(params) & jnp.all(jnp.isfinite(c_loss)) & jnp.all(jnp.isfinite(a_loss))
+        diverged = state.diverged | ~finite
+        # A diverged run keeps its last finite parameters and stops updating; other runs are unaffected.
+        old = (state.actor_params, state.critic_params, state.actor_opt, state.critic_opt)
+        params = jax.tree.map(lambda o, n: jnp.where(diverged, o, n), old, params)
+        iteration = state.iteration + 1
+        new_state = rolled.replace(
+            actor_params=params[0], critic_params=params[1], actor_opt=params[2], critic_opt=params[3],
+            key=key, iteration=iteration, diverged=diverged,
+            diverged_at=jnp.where(diverged & ~state.diverged, state.iteration, state.diverged_at),
+        )  # fmt: skip
+        metrics = {
+            "env_steps": iteration * static.batch_size,
+            **episodes.summary(static.metric_window),
+            "critic_loss": jnp.mean(c_loss),
+            "actor_loss": jnp.mean(a_loss),
+            "approx_kl": jnp.mean(kl),
+            "actor_skip_fraction": jnp.mean(skipped),
+            "diverged": diverged,
+        }
+        return new_state, metrics
+
+    def run_iterations(state: TrainState, hp: cfg.HParams, num_iterations: int) -> tuple[TrainState, dict]:
+        """`num_iterations` iterations as one scan; metrics have a leading `[num_iterations]` axis."""
+        return lax.scan(lambda s, _: iterate(s, hp), state, None, num_iterations)
+
+    def train(hp: cfg.HParams, key: jax.Array) -> tuple[TrainState, dict]:
+        """The whole run: `init` then every iteration in one scan."""
+        return run_iterations(init(hp, key), hp, static.num_iterations)
+
+    return Trainer(static, init, iterate, train, run_iterations)
+
+
+def make_train(static: cfg.StaticConfig) -> Callable[[cfg.HParams, jax.Array], tuple[TrainState, dict]]:
+    """A pure `train(hparams, key) -> (state, metrics)`; `jit(vmap(vmap(train, (None, 0)), (0, None)))` sweeps.
+
+    Check a grid with `check_hparams(hp, static)` before calling it: inside
+    `jit` the values are traced and cannot be validated.
+    """
+    return make_trainer(static).train
