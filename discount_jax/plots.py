@@ -1,0 +1,443 @@
+"""Paper-style learning-curve figures from a sweep's result table.
+
+The result table has one row per (run, iteration); see ``REQUIRED_COLUMNS``.
+Its metric columns already hold, per run and iteration, the mean over the 10
+most recent completed episodes (NaN before any episode completed). A curve is
+then, as in the paper (SPEC §6), the mean ± standard error over runs against
+environment steps.
+
+Figures are drawn with the Agg canvas directly (no pyplot, no global backend
+switch) and written atomically: to a temporary file in the target directory,
+then ``os.replace``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib import colormaps, rc_context
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter, MaxNLocator
+
+__all__ = [
+    "METRIC_NAMES",
+    "learning_curves",
+    "plot_experiment",
+    "plot_dir",
+    "read_results",
+    "format_steps",
+    "metric_label",
+]
+
+REQUIRED_COLUMNS = ("task", "flip", "config", "stage", "seed", "env_steps")
+
+#: Readable axis labels of the metric columns.
+METRIC_NAMES = {
+    "episode_return": "Undiscounted return",
+    "episode_discounted_return": "Discounted return",
+    "episode_return_learning": "Undiscounted return (learning reward)",
+    "episode_discounted_return_learning": "Discounted return (learning reward)",
+    "episode_length": "Episode length",
+    "critic_loss": "Critic loss",
+    "actor_loss": "Actor loss",
+    "approx_kl": "Approximate KL",
+    "actor_skip_fraction": "Fraction of actor steps skipped",
+}
+
+#: Hyper-parameters that tell the runs of one configuration apart in the
+#: learning-rate search (SPEC §6: α_A and β = critic_lr_ratio).
+SEARCH_KEYS = ("lr_actor", "critic_lr_ratio")
+
+_STYLE = {
+    "font.size": 9,
+    "axes.titlesize": 10,
+    "axes.labelsize": 9,
+    "legend.fontsize": 9,
+    "xtick.labelsize": 8,
+    "ytick.labelsize": 8,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "grid.linewidth": 0.5,
+    "lines.linewidth": 1.4,
+    "savefig.dpi": 150,
+}
+
+
+# --------------------------------------------------------------------------
+# Aggregation
+# --------------------------------------------------------------------------
+
+
+def _check_table(df: pd.DataFrame, metric: str, extra: Sequence[str] = ()) -> None:
+    if len(df) == 0:
+        raise ValueError("the results table is empty: nothing to plot")
+    if metric not in df.columns:
+        known = [c for c in df.columns if c in METRIC_NAMES]
+        raise ValueError(
+            f"metric column {metric!r} is not in the results table; "
+            f"metric columns present: {known}"
+        )
+    missing = [c for c in (*REQUIRED_COLUMNS, *extra) if c not in df.columns]
+    if missing:
+        raise ValueError(f"the results table lacks the columns {missing}")
+
+
+def _select_stage(df: pd.DataFrame, stage: str | None) -> pd.DataFrame:
+    if stage is None:
+        return df
+    rows = df[df["stage"] == stage]
+    if len(rows) == 0:
+        present = sorted(map(str, df["stage"].unique()))
+        raise ValueError(f"no rows with stage={stage!r}; stages present: {present}")
+    return rows
+
+
+def _usable_values(df: pd.DataFrame, metric: str) -> pd.Series:
+    """The metric as float, NaN where it is non-finite or the run has diverged."""
+    values = pd.to_numeric(df[metric], errors="coerce").astype(float)
+    usable = np.isfinite(values.to_numpy())
+    if "diverged" in df.columns:
+        usable &= ~_as_bool(df["diverged"]).to_numpy()
+    return values.where(usable)
+
+
+def learning_curves(
+    df: pd.DataFrame,
+    metric: str,
+    *,
+    stage: str | None = "final",
+    by: Sequence[str] = ("config",),
+) -> pd.DataFrame:
+    """Mean and standard error over runs, per curve and environment step.
+
+    For every group ``(task, flip, *by, env_steps)`` (``by`` defaults to
+    ``("config",)``, one curve per configuration) over the rows of ``stage``
+    (all rows when ``stage`` is None):
+
+        mean = (1/n) Σ_i x_i,   se = std(x, ddof=1) / sqrt(n),
+
+    where ``x_i`` are the runs' values of ``metric`` at that step. Only usable
+    values count: a run whose value at that step is NaN or ±inf (no completed
+    episode yet, or a non-finite result), or whose ``diverged`` flag is set
+    there, is left out of that step's mean, SE and ``n`` — so ``n`` may vary
+    along a curve. With ``n == 1`` the SE is 0; with ``n == 0`` both mean and
+    SE are NaN (the row is kept, and plots show a gap).
+
+    Returns a DataFrame with columns ``task, flip, *by, env_steps, mean, se,
+    n, n_diverged`` (``n_diverged``: runs flagged diverged at that step),
+    sorted by the group keys.
+    """
+    by = tuple(by)
+    _check_table(df, metric, extra=by)
+    rows = _select_stage(df, stage)
+    keys = ["task", "flip", *by, "env_steps"]
+    frame = rows[keys].copy()
+    frame["flip"] = _as_bool(frame["flip"])
+    frame["_value"] = _usable_values(rows, metric)
+    frame["_diverged"] = (_as_bool(rows["diverged"]).astype(int)
+                          if "diverged" in rows.columns else 0)
+
+    grouped = frame.groupby(keys, sort=True, dropna=False)
+    out = grouped["_value"].agg(mean="mean", std=lambda x: x.std(ddof=1), n="count")
+    out["n_diverged"] = grouped["_diverged"].sum()
+    n = out["n"].to_numpy()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        se = out["std"].to_numpy() / np.sqrt(n)
+    out["se"] = np.where(n == 1, 0.0, np.where(n == 0, np.nan, se))
+    out = out.reset_index()
+    out["n"] = out["n"].astype(int)
+    out["n_diverged"] = out["n_diverged"].astype(int)
+    return out[[*keys, "mean", "se", "n", "n_diverged"]]
+
+
+def _as_bool(series: pd.Series) -> pd.Series:
+    """Bool columns that came back from CSV as strings or 0/1 become bool."""
+    if series.dtype == bool:
+        return series
+    mapping = {"true": True, "false": False, "1": True, "0": False, "": False,
+               "nan": False}
+    return series.map(lambda v: mapping.get(str(v).strip().lower(), bool(v))).astype(bool)
+
+
+# --------------------------------------------------------------------------
+# Drawing
+# --------------------------------------------------------------------------
+
+
+def format_steps(x: float, _pos: object = None) -> str:
+    """Environment steps as a short tick label.
+
+    2000000 -> '2.0M', 500000 -> '0.5M', 1250000 -> '1.25M', 5000 -> '5k'.
+    """
+    if abs(x) >= 1e5:
+        text = f"{x / 1e6:.2f}".rstrip("0")
+        return f"{text}0M" if text.endswith(".") else f"{text}M"
+    if abs(x) >= 1e3:
+        return f"{x / 1e3:.0f}k"
+    return f"{x:.0f}"
+
+
+def metric_label(metric: str) -> str:
+    """A readable axis label for a metric column."""
+    return METRIC_NAMES.get(metric, metric.replace("_", " ").capitalize())
+
+
+def _panel_title(task: str, flip: bool) -> str:
+    return f"{task} (flipped)" if flip else task
+
+
+def _first_seen(values: pd.Series) -> list:
+    return list(dict.fromkeys(values.tolist()))
+
+
+def _colors(n: int) -> list:
+    if n <= 10:
+        return [colormaps["tab10"](i) for i in range(n)]
+    if n <= 20:
+        return [colormaps["tab20"](i) for i in range(n)]
+    return [colormaps["viridis"](i / max(n - 1, 1)) for i in range(n)]
+
+
+_LINESTYLES = ("-", "--", ":", "-.")
+
+
+def _line_styles(curves: pd.DataFrame, line_order: list, search: bool) -> dict:
+    """Line label -> (colour, linestyle).
+
+    Search figures colour by lr_actor and dash by critic_lr_ratio, so that ten
+    learning-rate combinations stay apart; otherwise one colour per line.
+    """
+    if not search:
+        return {label: (c, "-") for label, c in zip(line_order, _colors(len(line_order)))}
+    lrs, ratios = (sorted(curves[k].unique()) for k in SEARCH_KEYS)
+    colours = _colors(len(lrs))
+    return {_search_label(a, b): (colours[lrs.index(a)],
+                                  _LINESTYLES[ratios.index(b) % len(_LINESTYLES)])
+            for a in lrs for b in ratios}
+
+
+def _search_label(lr_actor: float, ratio: float) -> str:
+    return f"α_A={lr_actor:.3g}, β={ratio:g}"
+
+
+def _curve_frame(df: pd.DataFrame, metric: str, stage: str | None):
+    """Curves plus the keys that name panels and lines.
+
+    Final stage: panels (task, flip), one line per config. Search stage (when
+    the learning-rate columns are present): panels (task, flip, config), one
+    line per (lr_actor, critic_lr_ratio), since pooling learning rates within
+    a config would mean nothing.
+    """
+    search = stage == "search" and all(k in df.columns for k in SEARCH_KEYS)
+    if not search:
+        curves = learning_curves(df, metric, stage=stage)
+        curves["_line"] = curves["config"].astype(str)
+        line_order = _first_seen(_select_stage(df, stage)["config"].astype(str))
+        return curves, ["task", "flip"], line_order, _line_styles(curves, line_order, False)
+    curves = learning_curves(df, metric, stage=stage, by=("config", *SEARCH_KEYS))
+    curves["_line"] = [_search_label(a, b) for a, b in
+                       zip(curves["lr_actor"], curves["critic_lr_ratio"])]
+    combos = curves[list(SEARCH_KEYS)].drop_duplicates().sort_values(list(SEARCH_KEYS))
+    line_order = [_search_label(a, b) for a, b in combos.itertuples(index=False)]
+    return curves, ["task", "flip", "config"], line_order, _line_styles(curves, line_order, True)
+
+
+def _panel_order(df: pd.DataFrame, curves: pd.DataFrame, panel_keys: list) -> list:
+    """Panels in the table's order of first appearance, original before flipped."""
+    task_rank = {t: i for i, t in enumerate(_first_seen(df["task"]))}
+    config_rank = {c: i for i, c in enumerate(_first_seen(df["config"].astype(str)))}
+    panels = curves[panel_keys].drop_duplicates().itertuples(index=False, name=None)
+
+    def rank(p):
+        return (task_rank.get(p[0], 0), bool(p[1]), *(config_rank.get(str(c), 0) for c in p[2:]))
+
+    return sorted(panels, key=rank)
+
+
+def _grid_shape(panels: list, panel_keys: list) -> tuple[int, int]:
+    n = len(panels)
+    if len(panel_keys) == 3:  # search: a row per (task, flip), a column per config
+        ncols = len({p[2] for p in panels})
+        return math.ceil(n / ncols), ncols
+    ncols = 2 if n == 4 else min(n, 3)
+    return math.ceil(n / ncols), ncols
+
+
+def _draw_panel(ax, panel_curves: pd.DataFrame, line_order: list, styles: dict) -> None:
+    for label in line_order:
+        line = panel_curves[panel_curves["_line"] == label].sort_values("env_steps")
+        if len(line) == 0:
+            continue
+        color, linestyle = styles[label]
+        x = line["env_steps"].to_numpy(float)
+        mean = line["mean"].to_numpy(float)
+        se = np.nan_to_num(line["se"].to_numpy(float))
+        ax.plot(x, mean, color=color, linestyle=linestyle, label=label)
+        ax.fill_between(x, mean - se, mean + se, color=color, alpha=0.2, linewidth=0)
+    ax.xaxis.set_major_formatter(FuncFormatter(format_steps))
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=4, steps=[1, 2, 2.5, 5, 10]))
+    ax.set_xlim(left=min(0.0, float(panel_curves["env_steps"].min())))
+
+
+def _build_figure(df: pd.DataFrame, metric: str, title: str | None,
+                  stage: str | None) -> Figure:
+    curves, panel_keys, line_order, styles = _curve_frame(df, metric, stage)
+    panels = _panel_order(df, curves, panel_keys)
+    nrows, ncols = _grid_shape(panels, panel_keys)
+    width = 3.3 * ncols
+    fig = Figure(figsize=(width, 2.6 * nrows + 0.6), layout="constrained",
+                 dpi=150 if len(panels) <= 12 else 100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, ncols, squeeze=False)
+    for ax, panel in zip(axes.flat, panels):
+        mask = np.logical_and.reduce([curves[k] == v for k, v in zip(panel_keys, panel)])
+        _draw_panel(ax, curves[mask], line_order, styles)
+        name = _panel_title(panel[0], bool(panel[1]))
+        ax.set_title(name if len(panel) == 2 else f"{name}\n{panel[2]}")
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for ax in axes[-1, :]:
+        ax.set_xlabel("Environment steps")
+    for ax in axes[:, 0]:
+        ax.set_ylabel(metric_label(metric))
+    handles, labels = _legend_entries(axes, line_order)
+    fig.legend(handles, labels, loc="outside lower center", frameon=False,
+               ncol=_legend_columns(labels, width))
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def _legend_columns(labels: list, width_in: float) -> int:
+    """As many legend columns as fit the figure's width (9 pt labels)."""
+    entry_in = 0.7 + 0.08 * max((len(label) for label in labels), default=1)
+    return max(1, min(len(labels), int(width_in // entry_in)))
+
+
+def _legend_entries(axes, line_order: list):
+    by_label = {}
+    for ax in axes.flat:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            by_label.setdefault(label, handle)
+    labels = [label for label in line_order if label in by_label]
+    return [by_label[label] for label in labels], labels
+
+
+def _save_atomic(fig: Figure, out_path: Path) -> None:
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    # A fresh hidden name beside the target; O_EXCL with mode 0o666 so the file
+    # gets the usual umask-governed permissions (mkstemp would make it 0600).
+    tmp = out_path.parent / f".{out_path.name}.{uuid.uuid4().hex}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            fig.savefig(handle, format="png", dpi=fig.dpi, bbox_inches="tight",
+                        pad_inches=0.05)
+        os.replace(tmp, out_path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def plot_experiment(
+    df: pd.DataFrame,
+    metric: str,
+    out_path: str | os.PathLike,
+    *,
+    title: str | None = None,
+    stage: str | None = "final",
+) -> Path:
+    """Draw the learning curves of one experiment and write them as a PNG.
+
+    One panel per (task, flip) — titled "halfcheetah" or "halfcheetah
+    (flipped)" — with one line per config: the mean over runs of ``metric``
+    and a shaded ± standard-error band (see ``learning_curves``), against
+    environment steps. One legend, shared, below the panels. For
+    ``stage="search"`` the panels are (task, flip, config) and the lines the
+    learning-rate combinations. The file is written atomically; returns its
+    path.
+    """
+    out_path = Path(out_path)
+    with rc_context(_STYLE):
+        fig = _build_figure(df, metric, title, stage)
+        _save_atomic(fig, out_path)
+    return out_path
+
+
+# --------------------------------------------------------------------------
+# A results directory
+# --------------------------------------------------------------------------
+
+
+def read_results(results_dir: str | os.PathLike) -> tuple[pd.DataFrame, dict]:
+    """The results table and ``config.json`` of a results directory.
+
+    Reads ``results.parquet`` if present (falling back to ``results.csv`` when
+    no parquet engine is installed), else ``results.csv``.
+    """
+    results_dir = Path(results_dir)
+    config_path = results_dir / "config.json"
+    if not config_path.is_file():
+        raise FileNotFoundError(f"no config.json in {results_dir}")
+    config = json.loads(config_path.read_text())
+    parquet, csv = results_dir / "results.parquet", results_dir / "results.csv"
+    if parquet.is_file():
+        try:
+            return pd.read_parquet(parquet), config
+        except ImportError:
+            if not csv.is_file():
+                raise
+    if csv.is_file():
+        return pd.read_csv(csv), config
+    raise FileNotFoundError(f"no results.parquet or results.csv in {results_dir}")
+
+
+def _experiment_name(config: dict) -> str:
+    name = config.get("experiment")
+    if not isinstance(name, str) or not name or os.sep in name or name in (".", ".."):
+        raise ValueError(f"config.json: 'experiment' must be a plain file name, got {name!r}")
+    return name
+
+
+def plot_dir(results_dir: str | os.PathLike, *, force: bool = False) -> list[Path]:
+    """Write the figures of a results directory into ``results_dir/plots/``.
+
+    ``<experiment>.png``: the final stage; ``<experiment>-search.png``: the
+    learning-rate search, if the table has one. The metric and the title come
+    from ``config.json``. Refuses to overwrite an existing PNG unless
+    ``force`` (checked for every target before anything is written).
+    """
+    results_dir = Path(results_dir)
+    df, config = read_results(results_dir)
+    experiment = _experiment_name(config)
+    metric = config.get("metric")
+    if not isinstance(metric, str):
+        raise ValueError(f"config.json: 'metric' must be a column name, got {metric!r}")
+    _check_table(df, metric)
+    stages = set(df["stage"].astype(str))
+    title = config.get("title") or experiment
+    plots = results_dir / "plots"
+    targets = []
+    if "final" in stages:
+        targets.append((plots / f"{experiment}.png", "final", title))
+    if "search" in stages:
+        targets.append((plots / f"{experiment}-search.png", "search",
+                        f"{title} — learning-rate search"))
+    if not targets:
+        raise ValueError(f"no 'final' or 'search' rows; stages present: {sorted(stages)}")
+    for path, _, _ in targets:
+        if path.exists() and not force:
+            raise FileExistsError(f"{path} exists; pass force=True to overwrite it")
+    return [plot_experiment(df, metric, path, title=name, stage=stage)
+            for path, stage, name in targets]
