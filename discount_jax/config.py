@@ -189,7 +189,7 @@ def _bad(name: str, values: np.ndarray, ok: np.ndarray, allowed: str) -> None:
         bad = np.asarray(values)[~ok] if np.ndim(values) else values
         index = np.argwhere(~ok)[0].tolist() if np.ndim(values) else []
         where = f" (grid index {index})" if index else ""
-        raise ValueError(f"{name} = {np.ravel(bad)[0]!r}{where} is not allowed: {allowed}")
+        raise ValueError(f"{name} = {np.ravel(bad)[0].item()!r}{where} is not allowed: {allowed}")
 
 
 def check_hparams(hp: HParams, static: StaticConfig | None = None) -> None:

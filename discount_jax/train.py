@@ -38,13 +38,21 @@ class TrainState:
 
 
 class Trainer(NamedTuple):
-    """The pieces of a run: `init(hp, key)`, `iterate(state, hp)` (one iteration), `train(hp, key)`."""
+    """The pure pieces of a run, for drivers and tests.
+
+    `init(hp, key) -> state`; `rollout(state, hp) -> (state, batch, key)`;
+    `update_step((actor, critic, actor_opt, critic_opt), minibatch, hp)`;
+    `iterate(state, hp) -> (state, metrics)`; `run_iterations(state, hp, n)`;
+    `train(hp, key) -> (state, metrics)`.
+    """
 
     static: cfg.StaticConfig
     init: Callable
+    rollout: Callable
+    update_step: Callable
     iterate: Callable
-    train: Callable
     run_iterations: Callable
+    train: Callable
 
 
 def _optimizers(hp: cfg.HParams):
@@ -124,7 +132,7 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
         adv_gamma = jnp.where(undiscounted, 1.0, hp.gamma_critic)
         delta = targets.td_errors(reward, mask, horizon_value[:-1], horizon_value[1:], adv_gamma)
         advantage = targets.normalize_advantages(targets.gae(delta, mask, adv_gamma, hp.gae_lambda))
-        flat = lambda x: x.reshape((-1,) + x.shape[2:])
+        flat = lambda x: x.reshape((static.batch_size,) + x.shape[2:])
         return losses.Transitions(
             obs=flat(obs), action=flat(action), log_prob=flat(log_prob), reward=flat(reward), mask=flat(mask),
             next_obs=flat(all_obs[1:]), t=flat(t), mc_return=flat(mc_return), advantage=flat(advantage),
@@ -151,18 +159,26 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
 
     def epoch(carry, key, hp: cfg.HParams, batch: losses.Transitions):
         order = jax.random.permutation(key, static.batch_size)
-        shuffled = jax.tree.map(lambda x: x[order].reshape((static.num_minibatches, -1) + x.shape[1:]), batch)
+        shape = (static.num_minibatches, static.minibatch_size)
+        shuffled = jax.tree.map(lambda x: x[order].reshape(shape + x.shape[1:]), batch)
         return lax.scan(lambda c, mb: update_step(c, mb, hp), carry, shuffled)
 
-    def iterate(state: TrainState, hp: cfg.HParams) -> tuple[TrainState, dict]:
+    def rollout(state: TrainState, hp: cfg.HParams) -> tuple[TrainState, losses.Transitions, jax.Array]:
+        """Syncs the aux head, rolls out `K` steps, and builds the batch; returns the epochs' key too."""
         key_rollout, key_epochs, key = jax.random.split(state.key, 3)
         actor_params = networks.sync_aux_head(state.actor_params)  # AuxPPO: theta' <- theta
         carry = (state.env_state, state.obs, state.normalizer, state.episodes, key_rollout)
         step = lambda c, x: rollout_step(c, x, hp, actor_params)
         (env_state, obs, normalizer, episodes, _), stored = lax.scan(step, carry, None, static.rollout_length)
-        rolled = state.replace(env_state=env_state, obs=obs, normalizer=normalizer, episodes=episodes)
-        batch = make_batch(rolled, hp, stored)
-        params = (actor_params, state.critic_params, state.actor_opt, state.critic_opt)
+        rolled = state.replace(
+            actor_params=actor_params, env_state=env_state, obs=obs, normalizer=normalizer, episodes=episodes, key=key
+        )
+        return rolled, make_batch(rolled, hp, stored), key_epochs
+
+    def iterate(state: TrainState, hp: cfg.HParams) -> tuple[TrainState, dict]:
+        """One iteration: rollout, then `epochs x num_minibatches` updates; per-iteration metrics."""
+        rolled, batch, key_epochs = rollout(state, hp)
+        params = (rolled.actor_params, rolled.critic_params, rolled.actor_opt, rolled.critic_opt)
         epoch_keys = jax.random.split(key_epochs, static.epochs)
         params, (c_loss, a_loss, kl, skipped) = lax.scan(lambda c, k: epoch(c, k, hp, batch), params, epoch_keys)
         finite = _all_finite(params) & jnp.all(jnp.isfinite(c_loss)) & jnp.all(jnp.isfinite(a_loss))
@@ -173,12 +189,12 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
         iteration = state.iteration + 1
         new_state = rolled.replace(
             actor_params=params[0], critic_params=params[1], actor_opt=params[2], critic_opt=params[3],
-            key=key, iteration=iteration, diverged=diverged,
+            iteration=iteration, diverged=diverged,
             diverged_at=jnp.where(diverged & ~state.diverged, state.iteration, state.diverged_at),
         )  # fmt: skip
         metrics = {
             "env_steps": iteration * static.batch_size,
-            **episodes.summary(static.metric_window),
+            **rolled.episodes.summary(static.metric_window),
             "critic_loss": jnp.mean(c_loss),
             "actor_loss": jnp.mean(a_loss),
             "approx_kl": jnp.mean(kl),
@@ -195,7 +211,7 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
         """The whole run: `init` then every iteration in one scan."""
         return run_iterations(init(hp, key), hp, static.num_iterations)
 
-    return Trainer(static, init, iterate, train, run_iterations)
+    return Trainer(static, init, rollout, update_step, iterate, run_iterations, train)
 
 
 def make_train(static: cfg.StaticConfig) -> Callable[[cfg.HParams, jax.Array], tuple[TrainState, dict]]:

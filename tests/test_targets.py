@@ -1,0 +1,151 @@
+"""SPEC §4 numerics against hand-derived values: returns, TD targets, FHTD shift, gamma^t weights."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import discount_jax as dj
+from discount_jax import config as cfg
+from discount_jax import losses, targets
+
+
+def test_mc_return_bootstraps_from_last_value_and_stops_at_terminals():
+    reward = jnp.array([1.0, 2.0, 3.0, 4.0])
+    mask = jnp.array([1.0, 0.0, 1.0, 1.0])  # the episode ends after step 1
+    g = targets.mc_returns(reward, mask, jnp.asarray(10.0), 0.5)
+    # G3 = 4 + .5*10 = 9; G2 = 3 + .5*9 = 7.5; G1 = 2 (terminal); G0 = 1 + .5*2 = 2
+    np.testing.assert_allclose(g, [2.0, 2.0, 7.5, 9.0])
+
+
+def test_td_error_and_gae_with_lambda_zero_is_delta():
+    reward, mask = jnp.array([1.0, 1.0]), jnp.array([1.0, 0.0])
+    v_t, v_tp1 = jnp.array([0.5, 2.0]), jnp.array([2.0, 7.0])
+    delta = targets.td_errors(reward, mask, v_t, v_tp1, 0.9)
+    np.testing.assert_allclose(delta, [1.0 + 0.9 * 2.0 - 0.5, 1.0 - 2.0])
+    np.testing.assert_allclose(targets.gae(delta, mask, 0.9, 0.0), delta)
+    # lambda = 1 with gamma = 0.9: A0 = d0 + .9 * m0 * d1
+    np.testing.assert_allclose(targets.gae(delta, mask, 0.9, 1.0), [delta[0] + 0.9 * delta[1], delta[1]], rtol=1e-6)
+
+
+def test_advantage_normalisation_uses_unbiased_std():
+    adv = targets.normalize_advantages(jnp.array([1.0, 2.0, 3.0]))
+    np.testing.assert_allclose(adv, [-1.0, 0.0, 1.0], atol=1e-6)
+
+
+def test_td_ex_target_averages_real_and_extra_transitions_with_masks():
+    reward = jnp.array([[1.0, 2.0, 3.0]])  # j = 0 is the real transition
+    mask = jnp.array([[1.0, 0.0, 1.0]])
+    v_next = jnp.array([[10.0, 20.0, 30.0]])
+    all_three = targets.td_ex_target(reward, mask, v_next, jnp.array([[1.0, 1.0, 1.0]]), 0.5)
+    np.testing.assert_allclose(all_three, [((1 + 5) + 2 + (3 + 15)) / 3])
+    only_real = targets.td_ex_target(reward, mask, v_next, jnp.array([[1.0, 0.0, 0.0]]), 0.5)
+    np.testing.assert_allclose(only_real, [1 + 0.5 * 10])  # N = 0: TD(0)
+
+
+def test_fhtd_targets_shift_heads_with_v0_zero():
+    heads_next = jnp.array([[1.0, 2.0, 3.0]])  # v^1, v^2, v^3 of S'
+    y = targets.fhtd_targets(jnp.array([0.5]), jnp.array([1.0]), heads_next)
+    np.testing.assert_allclose(y, [[0.5 + 0.0, 0.5 + 1.0, 0.5 + 2.0]])
+    y_terminal = targets.fhtd_targets(jnp.array([0.5]), jnp.array([0.0]), heads_next)
+    np.testing.assert_allclose(y_terminal, [[0.5, 0.5, 0.5]])
+
+
+def test_fhtd_head_weights_and_head_selection():
+    np.testing.assert_array_equal(targets.fhtd_head_weights(5, jnp.asarray(2), jnp.asarray(1)), [1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(targets.fhtd_head_weights(5, jnp.asarray(2), jnp.asarray(2)), [1, 1, 1, 1, 1])
+    heads = jnp.array([[10.0, 20.0, 30.0]])
+    np.testing.assert_allclose(targets.select_head(heads, jnp.asarray(3)), [30.0])
+
+
+def test_discount_weights_follow_episode_time_across_a_boundary():
+    t = jnp.array([38, 39, 0, 1, 2])  # an episode ends after t = 39 and a new one starts
+    w = targets.discount_weights(t, jnp.asarray(0.9))
+    np.testing.assert_allclose(w, [0.9**38, 0.9**39, 1.0, 0.9, 0.81], rtol=1e-5)
+    np.testing.assert_array_equal(targets.discount_weights(t, jnp.asarray(1.0)), np.ones(5))
+
+
+def test_actor_weights_per_variant():
+    t = jnp.array([0, 1, 2])
+    for name, want_main, want_aux in [
+        ("ppo", [1, 1, 1], [0, 0, 0]),
+        ("ppo_td", [1, 1, 1], [0, 0, 0]),
+        ("dis_ppo", [1, 0.5, 0.25], [0, 0, 0]),
+        ("aux_ppo", [1, 0.5, 0.25], [0, 0.5, 0.75]),
+    ]:
+        hp = cfg.as_arrays(dj.hparams(name, gamma_actor=0.5))
+        main, aux = losses.actor_weights(hp, t)
+        np.testing.assert_allclose(main, want_main, err_msg=name)
+        np.testing.assert_allclose(aux, want_aux, err_msg=name)
+
+
+def test_clipped_surrogate():
+    log_old = jnp.zeros(3)
+    log_new = jnp.log(jnp.array([1.5, 0.5, 1.1]))
+    adv = jnp.array([1.0, -1.0, 2.0])
+    got = losses.clipped_surrogate(log_new, log_old, adv, 0.2)
+    np.testing.assert_allclose(got, [1.2, -0.8, 2.2], rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(algorithm="trpo"), "unknown algorithm 'trpo'"),
+        (dict(gamma_critic=1.5), "gamma_critic = 1.5"),
+        (dict(gamma_actor=-0.1), "gamma_actor"),
+        (dict(algorithm="ppo_fhtd", horizon=0), "horizon = 0"),
+        (dict(algorithm="ppo_fhtd", fhtd_param=3), "fhtd_param = 3"),
+        (dict(algorithm="ppo_td_ex", n_extra=-1), "n_extra = -1"),
+        (dict(algorithm="ppo", n_extra=2), "n_extra = 2.*unless the algorithm is ppo_td_ex"),
+        (dict(lr_actor=0.0), "lr_actor = 0.0"),
+        (dict(critic_lr_ratio=-1.0), "critic_lr_ratio"),
+        (dict(flip_t0=-3), "flip_t0"),
+    ],
+)
+def test_bad_hyper_parameters_raise(kwargs, match):
+    kwargs = dict(kwargs)
+    algorithm = kwargs.pop("algorithm", "ppo")
+    with pytest.raises(ValueError, match=match):
+        dj.hparams(algorithm, **kwargs)
+
+
+def test_bounds_from_the_static_config_and_inside_stacked_grids():
+    static = dj.StaticConfig(task="probe", total_steps=64, rollout_length=32, num_minibatches=2, h_max=4, n_max=2)
+    dj.check_hparams(dj.hparams("ppo_fhtd", horizon=4), static)
+    with pytest.raises(ValueError, match="horizon = 5.*h_max = 4"):
+        dj.check_hparams(dj.hparams("ppo_fhtd", horizon=5), static)
+    with pytest.raises(ValueError, match="n_extra = 3.*n_max = 2"):
+        dj.check_hparams(dj.hparams("ppo_td_ex", n_extra=3), static)
+    with pytest.raises(ValueError, match="flip_t0.*flip=True"):
+        dj.check_hparams(dj.hparams("ppo", flip_t0=10), static)
+    grid = dj.stack_hparams([dj.hparams("ppo"), dj.hparams("ppo_fhtd", horizon=9), dj.hparams("ppo")])
+    with pytest.raises(ValueError, match=r"horizon = 9 \(grid index \[1\]\)"):
+        dj.check_hparams(grid, static)
+    bad = dj.stack_hparams([dj.hparams("ppo"), dj.hparams("ppo")])
+    bad = bad.replace(lr_actor=np.array([3e-4, -1.0], np.float32))
+    with pytest.raises(ValueError, match=r"lr_actor = -1.0 \(grid index \[1\]\)"):
+        dj.check_hparams(bad)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(task="pong"), "unknown task 'pong'"),
+        (dict(backend="brax"), "unknown backend 'brax'"),
+        (dict(total_steps=100, rollout_length=64), "total_steps = 100 must be a multiple"),
+        (dict(rollout_length=0), "rollout_length"),
+        (dict(rollout_length=48, num_minibatches=32), "multiple of num_minibatches"),
+        (dict(h_max=-1), "h_max"),
+    ],
+)
+def test_bad_static_config_raises(kwargs, match):
+    base = dict(task="probe", total_steps=2048, rollout_length=64, num_minibatches=2)
+    base.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        dj.StaticConfig(**base)
+
+
+def test_bad_seeds_raise():
+    with pytest.raises(ValueError, match="seeds must be >= 1"):
+        dj.run("probe", seeds=0, total_steps=64, rollout_length=32, num_minibatches=2)
+    with pytest.raises(ValueError, match="unknown option 'learning_rate'"):
+        dj.run("probe", seeds=1, learning_rate=1e-3)
