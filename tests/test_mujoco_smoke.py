@@ -1,0 +1,53 @@
+"""A short smoke run of every variant on halfcheetah (MJX), in one mixed program, plus the CLI."""
+
+import json
+
+import jax
+import numpy as np
+import pandas as pd
+
+import discount_jax as dj
+from discount_jax import cli
+from discount_jax import config as cfg
+
+
+def test_every_variant_runs_on_halfcheetah_in_one_program():
+    static = dj.StaticConfig(
+        task="halfcheetah", total_steps=64, rollout_length=32, num_minibatches=2, epochs=1, h_max=4, n_max=2,
+        flip=True,
+    )  # fmt: skip
+    grid = dj.stack_hparams(
+        [
+            dj.hparams("ppo", gamma_critic=0.99),
+            dj.hparams("ppo_td", gamma_critic=0.99),
+            dj.hparams("ppo_td_ex", gamma_critic=0.99, n_extra=2),
+            dj.hparams("ppo_fhtd", horizon=4, fhtd_param=1),
+            dj.hparams("ppo_fhtd", horizon=2, fhtd_param=2),
+            dj.hparams("dis_ppo", gamma_critic=0.99, gamma_actor=0.99, flip_t0=dj.flip_step(0.99)),
+            dj.hparams("aux_ppo", gamma_critic=0.9, gamma_actor=0.9, flip_t0=dj.flip_step(0.9)),
+        ]
+    )
+    dj.check_hparams(grid, static)
+    train = jax.jit(jax.vmap(dj.make_train(static), (0, None)))
+    state, metrics = jax.device_get(train(cfg.as_arrays(grid), jax.random.PRNGKey(0)))
+    assert metrics["env_steps"].shape == (7, 2)
+    np.testing.assert_array_equal(metrics["env_steps"][:, -1], 64)
+    for key in ("critic_loss", "actor_loss", "approx_kl"):
+        assert np.all(np.isfinite(metrics[key])), key
+    assert not np.any(metrics["diverged"])
+    assert np.all(np.isnan(metrics["episode_return"]))  # no 1000-step episode finished in 64 steps
+    assert np.all(np.isfinite(state.obs)) and state.obs.shape == (7, 1, 18)
+
+
+def test_train_command_writes_table_and_configuration(tmp_path):
+    out = tmp_path / "run"
+    argv = ["train", "--task", "probe", "--algorithm", "dis_ppo", "--gamma-actor", "0.9", "--seeds", "2",
+            "--total-steps", "512", "--rollout-length", "256", "--num-minibatches", "8", "--epochs", "2",
+            "--out", str(out)]  # fmt: skip
+    assert cli.main(argv) == 0
+    frame = pd.read_csv(out / "results.csv")
+    assert len(frame) == 4 and set(frame.seed) == {0, 1} and (frame.algorithm == "dis_ppo").all()
+    config = json.loads((out / "config.json").read_text())
+    assert config["static"]["rollout_length"] == 256 and config["versions"]["jax"] != "not installed"
+    assert cli.main(argv) == 2  # refuses to write over existing results
+    assert cli.main(argv[:-2] + ["--out", str(tmp_path / "bad"), "--algorithm", "trpo"]) == 2
