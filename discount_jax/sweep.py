@@ -1,0 +1,409 @@
+"""The sweep runner: per task, the whole grid x seeds as one compiled program, sharded over devices.
+
+A sweep of an experiment at a scale runs, per task:
+
+1. the learning-rate search: every configuration x learning-rate pair x
+   search seeds, one program; the winner per configuration maximises the mean
+   over seeds of the last 100 training episodes (undiscounted in scenario 1,
+   discounted in scenario 2; a diverged run counts as -inf);
+2. the final stage: every configuration at its chosen learning rates x the
+   final seeds (disjoint from the search's), one program.
+
+Each program is driven from Python in chunks of iterations (a progress bar,
+and an orbax checkpoint every few chunks); `resume=True` continues a killed
+sweep from its last checkpoint and gives the same results as an uninterrupted
+run.  The run axis is sharded over all devices (`jax.sharding`), padded to a
+multiple of the device count with copies of run 0 that are dropped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from discount_jax import config as cfg
+from discount_jax import envs, experiment as exp_mod, results
+from discount_jax.train import make_trainer
+
+STAGES = ("search", "final")
+
+
+class SweepInterrupted(RuntimeError):
+    """Raised by the `stop_after_chunks` hook (tests use it to simulate a kill)."""
+
+
+@dataclasses.dataclass
+class StagePlan:
+    """The runs of one (task, stage) program: one row per run, and their stacked inputs."""
+
+    task: str
+    stage: str
+    static: cfg.StaticConfig
+    runs: pd.DataFrame  # run, config, flip, seed, lr_actor, critic_lr_ratio
+    hparams: cfg.HParams  # stacked [R]
+
+
+def static_for(experiment: exp_mod.Experiment, scale: exp_mod.Scale, task: str) -> cfg.StaticConfig:
+    """Shapes of a task's program: `h_max`/`n_max` from its largest horizon and extra count."""
+    h_max = n_max = 0
+    for config in experiment.configs:
+        options = dict(config.options)
+        if config.algorithm == "ppo_fhtd":
+            h_max = max(h_max, 1024 if options.get("fhtd_param", 1) == 2 else options.get("horizon", 1))
+        if config.algorithm == "ppo_td_ex":
+            n_max = max(n_max, options.get("n_extra", 0))
+    return cfg.StaticConfig(task=task, h_max=h_max, n_max=n_max, flip=True in experiment.flips, **scale.static_options())
+
+
+def plan_stage(
+    experiment: exp_mod.Experiment, scale: exp_mod.Scale, task: str, stage: str, chosen: dict | None = None
+) -> StagePlan:
+    """Search: configs x flips x lr grid x search seeds.  Final: configs x flips at `chosen` lr x final seeds."""
+    rows, grid = [], []
+    for config in experiment.configs:
+        for flip in experiment.flips:
+            if stage == "search":
+                combos = [(lr, beta, s) for lr, beta in scale.lr_grid for s in range(scale.search_seeds)]
+            else:
+                lr, beta = chosen[(config.label, flip)]
+                combos = [(lr, beta, exp_mod.FINAL_SEED_OFFSET + s) for s in range(scale.seeds)]
+            for lr, beta, seed in combos:
+                rows.append(dict(config=config.label, flip=flip, seed=seed, lr_actor=lr, critic_lr_ratio=beta))
+                grid.append(config.hparams(flip=flip, lr_actor=lr, critic_lr_ratio=beta))
+    static = static_for(experiment, scale, task)
+    hp = cfg.stack_hparams(grid)
+    cfg.check_hparams(hp, static)
+    runs = pd.DataFrame(rows)
+    runs.insert(0, "run", np.arange(len(runs)))
+    return StagePlan(task, stage, static, runs, hp)
+
+
+def _mesh() -> Mesh:
+    return Mesh(np.asarray(jax.devices()), ("runs",))
+
+
+def _shard(tree, mesh: Mesh):
+    """Host arrays with a leading run axis -> global arrays sharded over the run axis."""
+    sharding = NamedSharding(mesh, PartitionSpec("runs"))
+
+    def put(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree.map(put, tree)
+
+
+def _fetch(tree):
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(tree, tiled=True)
+    return jax.device_get(tree)
+
+
+def _pad_runs(tree, n_devices: int):
+    """Pads the run axis to a multiple of the device count with copies of run 0."""
+    n = len(np.asarray(jax.tree.leaves(tree)[0]))
+    extra = (-n) % n_devices
+    if not extra:
+        return tree
+    return jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[:1], extra, 0)]), tree)
+
+
+def _chunk_size(num_iterations: int, wanted: int) -> int:
+    """The largest divisor of `num_iterations` not above `wanted` (one compiled chunk length)."""
+    return max(d for d in range(1, min(wanted, num_iterations) + 1) if num_iterations % d == 0)
+
+
+class _Checkpoints:
+    """Orbax checkpoints of a stage: the train state, the metrics so far and the chunk counter."""
+
+    def __init__(self, directory: Path):
+        import orbax.checkpoint as ocp
+
+        self._ocp = ocp
+        options = ocp.CheckpointManagerOptions(max_to_keep=1)
+        self.manager = ocp.CheckpointManager(directory.resolve(), options=options)
+
+    def latest(self) -> int | None:
+        return self.manager.latest_step()
+
+    def save(self, chunk: int, payload: dict) -> None:
+        self.manager.save(chunk, args=self._ocp.args.StandardSave(payload))
+        self.manager.wait_until_finished()
+
+    def restore(self, chunk: int, template: dict) -> dict:
+        abstract = jax.tree.map(self._ocp.utils.to_shape_dtype_struct, template)
+        return self.manager.restore(chunk, args=self._ocp.args.StandardRestore(abstract))
+
+    def close(self) -> None:
+        self.manager.close()
+
+
+def run_stage(
+    plan: StagePlan,
+    scale: exp_mod.Scale,
+    checkpoint_dir: Path,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    stop_after_chunks: int | None = None,
+) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Runs one stage's program in chunks; returns its tidy table and timings."""
+    static = plan.static
+    chunk = _chunk_size(static.num_iterations, scale.chunk_iterations)
+    n_chunks = static.num_iterations // chunk
+    n_runs = len(plan.runs)
+    mesh = _mesh()
+    keys = np.stack([np.asarray(jax.random.PRNGKey(int(s))) for s in plan.runs.seed])
+    hp = _shard(_pad_runs(plan.hparams, mesh.size), mesh)
+    keys = _shard(_pad_runs(keys, mesh.size), mesh)
+    init, step, compiled, compile_s = _program(static, chunk, hp, keys)
+    state = init(hp, keys)
+
+    padded = len(np.asarray(plan.hparams.algorithm)) + (-n_runs) % mesh.size
+    shapes = jax.eval_shape(step, state, hp)[1]
+    buffer = {k: np.full((padded, static.num_iterations), np.nan, np.float64) for k in shapes}
+    checkpoints = _Checkpoints(checkpoint_dir)
+    first = 0
+    if resume and checkpoints.latest() is not None:
+        first = int(checkpoints.latest())
+        restored = checkpoints.restore(first, {"state": state, "metrics": buffer})
+        state, buffer = restored["state"], {k: np.asarray(v) for k, v in restored["metrics"].items()}
+
+    bar = _progress_bar(static.num_iterations, f"{plan.task} {plan.stage} ({n_runs} runs)", progress, first * chunk)
+    start = time.perf_counter()
+    try:
+        for c in range(first, n_chunks):
+            state, metrics = compiled(state, hp)
+            metrics = _fetch(metrics)
+            for k, v in metrics.items():
+                buffer[k][:, c * chunk : (c + 1) * chunk] = np.asarray(v)
+            _update_bar(bar, chunk, buffer["episode_return"][:n_runs, (c + 1) * chunk - 1])
+            done = c + 1
+            if done < n_chunks and done % scale.checkpoint_every == 0:
+                checkpoints.save(done, {"state": state, "metrics": buffer})
+            if stop_after_chunks is not None and done >= stop_after_chunks and done < n_chunks:
+                raise SweepInterrupted(f"stopped after chunk {done} of {n_chunks}")
+    finally:
+        bar.close()
+        checkpoints.close()
+    run_s = time.perf_counter() - start
+    final_state = _fetch(state)
+    table = stage_table(plan, {k: v[:n_runs] for k, v in buffer.items()}, np.asarray(final_state.diverged_at)[:n_runs])
+    timing = dict(compile_s=compile_s, run_s=run_s, runs=n_runs, devices=mesh.size, chunk_iterations=chunk)
+    return table, timing
+
+
+_PROGRAMS: dict = {}
+
+
+def _program(static: cfg.StaticConfig, chunk: int, hp, keys):
+    """The jitted init and the compiled chunk program, cached per (static config, chunk, run count, devices).
+
+    Stages with the same shapes (a search and a final stage of equal run
+    counts, or a resumed stage) share one compilation.  Returns the compile
+    time of this call (0 when cached).
+    """
+    n_padded = int(keys.shape[0])
+    cache_key = (static, chunk, n_padded, len(jax.devices()))
+    if cache_key in _PROGRAMS:
+        init, step, compiled = _PROGRAMS[cache_key]
+        return init, step, compiled, 0.0
+    trainer = make_trainer(static)
+    # Every leaf of the inputs, state and metrics has the run axis first: shard it, so the
+    # state a chunk returns has exactly the shardings the next chunk was compiled for.
+    runs = NamedSharding(_mesh(), PartitionSpec("runs"))
+    init = jax.jit(jax.vmap(trainer.init), in_shardings=(runs, runs), out_shardings=runs)
+    donate = (0,) if jax.default_backend() != "cpu" else ()
+    step = jax.jit(
+        jax.vmap(lambda s, h: trainer.run_iterations(s, h, chunk)),
+        in_shardings=(runs, runs), out_shardings=runs, donate_argnums=donate,
+    )  # fmt: skip
+    start = time.perf_counter()
+    compiled = step.lower(init(hp, keys), hp).compile()
+    compile_s = time.perf_counter() - start
+    _PROGRAMS[cache_key] = (init, step, compiled)
+    return init, step, compiled, compile_s
+
+
+def _progress_bar(total: int, desc: str, enabled: bool, initial: int):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="it", initial=initial, disable=not enabled, dynamic_ncols=True)
+
+
+def _update_bar(bar, n: int, returns: np.ndarray) -> None:
+    finite = returns[np.isfinite(returns)]
+    if finite.size:
+        bar.set_postfix(mean_return=f"{finite.mean():.1f}", refresh=False)
+    bar.update(n)
+
+
+def stage_table(plan: StagePlan, metrics: dict[str, np.ndarray], diverged_at: np.ndarray) -> pd.DataFrame:
+    """One row per (run, iteration): the run's configuration, seed, stage, hyper-parameters and metrics."""
+    n_runs, n_iter = next(iter(metrics.values())).shape
+    runs = plan.runs.copy()
+    params = pd.DataFrame(cfg.hparams_table(plan.hparams)).drop(columns=["lr_actor", "critic_lr_ratio"])
+    runs = pd.concat([runs.reset_index(drop=True), params], axis=1)
+    runs["diverged_at"] = np.where(diverged_at >= 0, diverged_at + 1, -1)  # 1-based iteration, -1: never
+    runs.insert(0, "stage", plan.stage)
+    runs.insert(0, "task", plan.task)
+    table = runs.loc[np.repeat(np.arange(n_runs), n_iter)].reset_index(drop=True)
+    table.insert(5, "iteration", np.tile(np.arange(1, n_iter + 1), n_runs))
+    for key, value in metrics.items():
+        table[key] = value.reshape(-1)
+    table["diverged"] = table["diverged"].astype(bool)
+    table["env_steps"] = table["env_steps"].astype(np.int64)
+    table["episodes_completed"] = table["episodes_completed"].astype(np.int64)
+    return table
+
+
+def choose_learning_rates(search: pd.DataFrame, selection: str) -> pd.DataFrame:
+    """Per (config, flip): the (lr_actor, beta) maximising the mean over seeds of the final `selection` value."""
+    last = search[search.iteration == search.iteration.max()].copy()
+    last["score"] = np.where(last.diverged | ~np.isfinite(last[selection]), -np.inf, last[selection])
+    scores = last.groupby(["config", "flip", "lr_actor", "critic_lr_ratio"], sort=False)["score"].mean()
+    scores = scores.reset_index()
+    best = scores.loc[scores.groupby(["config", "flip"], sort=False)["score"].idxmax()]
+    return best.rename(columns={"score": f"search_{selection}"}).reset_index(drop=True)
+
+
+def run_sweep(
+    experiment: exp_mod.Experiment,
+    scale_name: str,
+    out: Path,
+    *,
+    scale: exp_mod.Scale | None = None,
+    resume: bool = False,
+    force: bool = False,
+    progress: bool = True,
+    stop_after: tuple[str, int] | None = None,
+    plot: bool = True,
+) -> pd.DataFrame:
+    """Runs every task's search and final stage; writes `results.csv`, `chosen_lr.csv`, `config.json`.
+
+    `stop_after=("TASK-STAGE", n)` raises `SweepInterrupted` after chunk `n` of
+    that stage (after its checkpoint): a kill, for tests of `resume`.
+    """
+    scale = scale or exp_mod.get_scale(scale_name)
+    tasks = experiment.tasks_at(scale_name)
+    out = Path(out)
+    identity = {"experiment": experiment.name, "scale": scale_name, "scale_values": dataclasses.asdict(scale)}
+    _prepare(out, identity, resume=resume, force=force)
+    main = jax.process_index() == 0
+    started = time.perf_counter()
+    tables, chosen_tables, timings = [], [], {}
+    for task in tasks:
+        search = _stage(experiment, scale, task, "search", None, out, resume, progress, stop_after, timings)
+        chosen = choose_learning_rates(search, experiment.selection)
+        chosen.insert(0, "task", task)
+        lookup = {(r.config, bool(r.flip)): (r.lr_actor, r.critic_lr_ratio) for r in chosen.itertuples()}
+        final = _stage(experiment, scale, task, "final", lookup, out, resume, progress, stop_after, timings)
+        tables += [search, final]
+        chosen_tables.append(chosen)
+    table = pd.concat(tables, ignore_index=True)
+    table.insert(0, "experiment", experiment.name)
+    if main:
+        results.atomic_write_table(out / "results.csv", table)
+        results.atomic_write_table(out / "chosen_lr.csv", pd.concat(chosen_tables, ignore_index=True))
+        results.atomic_write_json(out / "config.json", {
+            **identity, "title": experiment.title, "metric": experiment.metric, "selection": experiment.selection,
+            "tasks": list(tasks), "configs": [dataclasses.asdict(c) for c in experiment.configs],
+            "flips": list(experiment.flips), "versions": results.package_versions(),
+            "device": results.device_description(), "stages": timings,
+            "wall_time_s": time.perf_counter() - started,
+        })  # fmt: skip
+        if plot:
+            from discount_jax import plots
+
+            plots.plot_dir(out, force=True)
+    return table
+
+
+def _prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
+    if resume and force:
+        raise ValueError("choose one of resume (continue the sweep in the directory) and force (start it anew)")
+    results.prepare_out_dir(out, force=force, resume=resume)
+    marker = out / "sweep.json"
+    if resume and marker.exists():
+        previous = json.loads(marker.read_text())
+        if previous != json.loads(json.dumps(identity)):
+            raise ValueError(f"{out} holds a different sweep ({previous['experiment']} at {previous['scale']}); "
+                             "resume needs the same experiment and scale")  # fmt: skip
+    if force:
+        for name in ("checkpoints", "stages", "plots"):
+            shutil.rmtree(out / name, ignore_errors=True)
+    if jax.process_index() == 0:
+        results.atomic_write_json(marker, identity)
+
+
+def _stage(experiment, scale, task, stage, chosen, out, resume, progress, stop_after, timings) -> pd.DataFrame:
+    """A stage's table, from disk if a resumed sweep already finished it."""
+    name = f"{task}-{stage}"
+    stop_after_chunks = stop_after[1] if stop_after and stop_after[0] == name else None
+    done = out / "stages" / f"{name}.csv"
+    if resume and done.exists():
+        table = pd.read_csv(done)
+        previous = json.loads((out / "stages" / f"{name}.json").read_text())
+        timings[name] = previous
+        return table
+    plan = plan_stage(experiment, scale, task, stage, chosen)
+    table, timing = run_stage(
+        plan, scale, out / "checkpoints" / name, resume=resume, progress=progress, stop_after_chunks=stop_after_chunks
+    )
+    if jax.process_index() == 0:
+        results.atomic_write_table(done, table)
+        results.atomic_write_json(out / "stages" / f"{name}.json", timing)
+    timings[name] = timing
+    shutil.rmtree(out / "checkpoints" / name, ignore_errors=True)  # the stage's table supersedes it
+    return pd.read_csv(done) if jax.process_index() == 0 else table
+
+
+# ---------------------------------------------------------------- command line
+
+
+def _add_sweep(sub) -> None:
+    p = sub.add_parser("sweep", help="run one experiment's grid x seeds, with the learning-rate search")
+    p.add_argument("experiment", help="a name in experiments/ or the path of an experiment file")
+    p.add_argument("--scale", default="tiny", help=f"one of {', '.join(exp_mod.SCALES)}")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--resume", action="store_true", help="continue a killed sweep in --out")
+    p.add_argument("--force", action="store_true", help="start anew in a non-empty --out")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-plot", action="store_true")
+    p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first")
+
+
+def _sweep(args) -> int:
+    if args.distributed:
+        jax.distributed.initialize()
+    experiment = exp_mod.load_experiment(args.experiment)
+    exp_mod.get_scale(args.scale)
+    table = run_sweep(
+        experiment, args.scale, args.out, resume=args.resume, force=args.force, progress=not args.no_progress,
+        plot=not args.no_plot,
+    )  # fmt: skip
+    final = table[(table.stage == "final") & (table.iteration == table.iteration.max())]
+    summary = final.groupby(["task", "flip", "config"], sort=False)[experiment.metric].mean()
+    print(f"wrote {args.out}\nfinal {experiment.metric} (mean over seeds):\n{summary.to_string()}")
+    return 0
+
+
+def _register() -> None:
+    from discount_jax import cli
+
+    cli.register("sweep", _add_sweep, _sweep)
+
+
+_register()

@@ -1,0 +1,156 @@
+"""Issue 4: a tiny sweep end to end, the search -> final hand-off, resume, sharding, refusing to overwrite."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from discount_jax import cli, experiment as E, sweep
+
+EXPERIMENT_FILE = textwrap.dedent(
+    """
+    from discount_jax.experiment import Config, Experiment
+
+    # A user's own experiment: one small file.
+    EXPERIMENT = Experiment(
+        name="probe-discounted",
+        title="Probe, discounted objective",
+        tasks=("probe",),
+        tiny_tasks=("probe",),
+        configs=(
+            Config.of("PPO", "ppo", gamma_critic=0.9, gamma=0.9, flip_gamma=0.9),
+            Config.of("DisPPO", "dis_ppo", gamma_critic=0.9, gamma=0.9, gamma_actor=0.9, flip_gamma=0.9),
+            Config.of("AuxPPO", "aux_ppo", gamma_critic=0.9, gamma=0.9, gamma_actor=0.9, flip_gamma=0.9),
+        ),
+        flips=(False, True),
+        metric="episode_discounted_return",
+        selection="selection_discounted_return",
+    )
+    """
+)
+SCALE = E.Scale(
+    total_steps=1024, seeds=1, search_seeds=1, lr_grid=((3e-4, 3.0), (1e-3, 1.0)), rollout_length=256,
+    num_minibatches=4, epochs=2, chunk_iterations=1,
+)  # fmt: skip
+NUMERIC = ["episode_return", "episode_discounted_return", "critic_loss", "actor_loss", "approx_kl", "env_steps"]
+
+
+@pytest.fixture(scope="module")
+def experiment_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("experiments") / "probe_discounted.py"
+    path.write_text(EXPERIMENT_FILE)
+    return path
+
+
+@pytest.fixture(scope="module")
+def full_sweep(experiment_file, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "full"
+    experiment = E.load_experiment(str(experiment_file))
+    table = sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False)
+    return experiment, out, table
+
+
+def test_sweep_runs_search_then_final_with_the_chosen_learning_rates(full_sweep):
+    experiment, out, table = full_sweep
+    search, final = table[table.stage == "search"], table[table.stage == "final"]
+    assert search.run.nunique() == 3 * 2 * 2 and final.run.nunique() == 3 * 2
+    chosen = pd.read_csv(out / "chosen_lr.csv")
+    # Recompute the winner from the search table: mean over seeds of the last selection value.
+    last = search[search.iteration == search.iteration.max()]
+    for row in chosen.itertuples():
+        mine = last[(last.config == row.config) & (last.flip == row.flip)]
+        best = mine.groupby(["lr_actor", "critic_lr_ratio"])["selection_discounted_return"].mean().idxmax()
+        assert (row.lr_actor, row.critic_lr_ratio) == pytest.approx(best)
+        runs = final[(final.config == row.config) & (final.flip == row.flip)]
+        assert np.allclose(runs.lr_actor, row.lr_actor) and np.allclose(runs.critic_lr_ratio, row.critic_lr_ratio)
+    assert set(search.seed) == {0} and set(final.seed) == {1000}  # disjoint seeds
+    flipped = final[final.flip]
+    assert (flipped.flip_t0 == 29).all() and final[~final.flip].flip_t0.isna().all()
+    config = json.loads((out / "config.json").read_text())
+    assert config["metric"] == "episode_discounted_return" and config["versions"]["jax"]
+    assert {"compile_s", "run_s"} <= set(config["stages"]["probe-search"]) and config["device"]["platform"] == "cpu"
+    for png in ("probe-discounted.png", "probe-discounted-search.png"):
+        data = (out / "plots" / png).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 1000
+
+
+def test_killed_sweep_resumes_to_identical_results(full_sweep, tmp_path):
+    experiment, full_out, _ = full_sweep
+    out = tmp_path / "killed"
+    with pytest.raises(sweep.SweepInterrupted):
+        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, stop_after=("probe-search", 2))
+    with pytest.raises(FileExistsError, match="--resume"):
+        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False)
+    with pytest.raises(sweep.SweepInterrupted):  # killed again, now inside the final stage
+        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, resume=True, stop_after=("probe-final", 1))
+    assert (out / "stages" / "probe-search.csv").exists() and not (out / "results.csv").exists()
+    sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, resume=True)
+    resumed, uninterrupted = pd.read_csv(out / "results.csv"), pd.read_csv(full_out / "results.csv")
+    pd.testing.assert_frame_equal(resumed, uninterrupted)
+
+
+def test_sharded_over_four_host_devices_equals_one_device(full_sweep, experiment_file, tmp_path):
+    _, full_out, _ = full_sweep
+    out = tmp_path / "sharded"
+    script = textwrap.dedent(
+        f"""
+        import jax
+        from discount_jax import experiment as E, sweep
+        assert len(jax.devices()) == 4
+        scale = E.{SCALE!r}
+        sweep.run_sweep(E.load_experiment({str(experiment_file)!r}), "tiny", {str(out)!r}, scale=scale,
+                        progress=False, plot=False)
+        """
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    subprocess.run([sys.executable, "-c", script], check=True, env=env, timeout=600)
+    config = json.loads((out / "config.json").read_text())
+    assert config["device"]["device_count"] == 4 and config["stages"]["probe-final"]["devices"] == 4
+    sharded, single = pd.read_csv(out / "results.csv"), pd.read_csv(full_out / "results.csv")
+    assert len(sharded) == len(single)  # the final stage's 6 runs were padded to 8 and trimmed back
+    np.testing.assert_allclose(sharded[NUMERIC], single[NUMERIC], rtol=1e-5, atol=1e-6)
+
+
+def test_refuses_to_overwrite_an_existing_output_directory(experiment_file, tmp_path):
+    out = tmp_path / "taken"
+    out.mkdir()
+    (out / "results.csv").write_text("precious\n")
+    argv = ["sweep", str(experiment_file), "--scale", "tiny", "--out", str(out), "--no-progress"]
+    assert cli.main(argv) == 2
+    assert (out / "results.csv").read_text() == "precious\n"
+    with pytest.raises(ValueError, match="resume.*force"):
+        sweep.run_sweep(E.load_experiment(str(experiment_file)), "tiny", out, scale=SCALE, resume=True, force=True)
+
+
+def test_learning_rate_choice_ignores_diverged_runs():
+    rows = []
+    for lr, score, diverged in [(1e-3, 5.0, False), (1e-3, 7.0, False), (2e-3, 100.0, True), (2e-3, 1.0, False)]:
+        rows.append(dict(config="c", flip=False, lr_actor=lr, critic_lr_ratio=3.0, iteration=4,
+                         selection_return=score, diverged=diverged))  # fmt: skip
+    chosen = sweep.choose_learning_rates(pd.DataFrame(rows), "selection_return")
+    assert chosen.lr_actor.tolist() == [1e-3] and chosen.search_selection_return.tolist() == [6.0]
+
+
+def test_every_paper_experiment_is_defined_and_valid():
+    names = E.available_experiments()
+    assert set(names) == {"ppo-gamma", "td-vs-mc", "ppo-td-gamma", "td-ex-0.99", "td-ex-0.995", "td-ex-1",
+                          "fhtd-p1", "fhtd-p2", "aux", "aux-episode-length"}  # fmt: skip
+    for name in names:
+        experiment = E.load_experiment(name)
+        for scale in E.SCALES:
+            for task in experiment.tasks_at(scale):
+                static = sweep.static_for(experiment, E.SCALES[scale], task)
+                assert static.num_iterations >= 1
+    fhtd = sweep.static_for(E.load_experiment("fhtd-p2"), E.SCALES["paper"], "ant")
+    assert fhtd.h_max == 1024 and fhtd.num_iterations == 977  # 977 * 2048 = 2,000,896 >= 2e6 steps
+    assert sweep.static_for(E.load_experiment("td-ex-1"), E.SCALES["paper"], "ant").n_max == 4
+    with pytest.raises(ValueError, match="unknown experiment 'nope'"):
+        E.load_experiment("nope")
+    with pytest.raises(ValueError, match="unknown scale 'huge'"):
+        E.get_scale("huge")
