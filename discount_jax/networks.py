@@ -12,9 +12,40 @@ from flax import struct
 LOG_2PI = float(jnp.log(2.0 * jnp.pi))
 
 
+def orthogonal(scale: float = 1.0):
+    """`nn.initializers.orthogonal(scale)` for 2-D kernels, in plain array ops.
+
+    `W = scale * Q` with `Q` the orthonormal factor of a Gaussian `[max(n, m), min(n, m)]`
+    matrix (transposed when `n < m`), `R` with a positive diagonal: Haar-distributed, as
+    the sign-corrected QR gives.  Q comes from Gram-Schmidt with one re-orthogonalisation
+    pass (orthonormal to float32 rounding).  Why not `jnp.linalg.qr`: under `vmap` on the
+    CPU it is a batched LAPACK call that parallelises on XLA's intra-op pool and blocks
+    on it; two such calls at once (actor and critic init) wedged the 2-core pool for good.
+    """
+
+    def init(key: jax.Array, shape: Sequence[int], dtype=jnp.float32) -> jax.Array:
+        if len(shape) != 2:
+            raise ValueError(f"orthogonal init is for 2-D kernels, got shape {tuple(shape)}")
+        rows, cols = shape
+        m, k = max(rows, cols), min(rows, cols)
+        a = jax.random.normal(key, (m, k), jnp.float32)
+        columns = jnp.arange(k)
+
+        def add_column(j, q):
+            v = a[:, j]
+            for _ in range(2):  # classical Gram-Schmidt, twice
+                v = v - q @ jnp.where(columns < j, q.T @ v, 0.0)
+            return q.at[:, j].set(v / jnp.sqrt(jnp.sum(v * v)))
+
+        q = jax.lax.fori_loop(0, k, add_column, jnp.zeros((m, k), jnp.float32))
+        return (scale * (q if rows >= cols else q.T)).astype(dtype)
+
+    return init
+
+
 def _dense(features: int, scale: float, name: str) -> nn.Dense:
     """Orthogonal init with gain `scale`, zero bias (the reference's `layer_init`)."""
-    return nn.Dense(features, kernel_init=nn.initializers.orthogonal(scale), bias_init=nn.initializers.zeros, name=name)
+    return nn.Dense(features, kernel_init=orthogonal(scale), bias_init=nn.initializers.zeros, name=name)
 
 
 class Trunk(nn.Module):

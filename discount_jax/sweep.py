@@ -138,13 +138,23 @@ class _Checkpoints:
     def latest(self) -> int | None:
         return self.manager.latest_step()
 
+    @staticmethod
+    def _split(payload: dict) -> tuple[dict, list, Any]:
+        """Orbax refuses zero-size arrays (MJX states hold some, e.g. `act` of tasks without
+        actuator state): save the non-empty leaves by index, rebuild the rest from the template."""
+        leaves, treedef = jax.tree.flatten(payload)
+        return {str(i): x for i, x in enumerate(leaves) if np.size(x)}, leaves, treedef
+
     def save(self, chunk: int, payload: dict) -> None:
-        self.manager.save(chunk, args=self._ocp.args.StandardSave(payload))
+        saved, _, _ = self._split(payload)
+        self.manager.save(chunk, args=self._ocp.args.StandardSave(saved))
         self.manager.wait_until_finished()
 
     def restore(self, chunk: int, template: dict) -> dict:
-        abstract = jax.tree.map(self._ocp.utils.to_shape_dtype_struct, template)
-        return self.manager.restore(chunk, args=self._ocp.args.StandardRestore(abstract))
+        saved, leaves, treedef = self._split(template)
+        abstract = jax.tree.map(self._ocp.utils.to_shape_dtype_struct, saved)
+        restored = self.manager.restore(chunk, args=self._ocp.args.StandardRestore(abstract))
+        return jax.tree.unflatten(treedef, [restored.get(str(i), x) for i, x in enumerate(leaves)])
 
     def close(self) -> None:
         self.manager.close()

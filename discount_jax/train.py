@@ -42,6 +42,7 @@ class Trainer(NamedTuple):
 
     `init(hp, key) -> state`; `rollout(state, hp) -> (state, batch, key)`;
     `update_step((actor, critic, actor_opt, critic_opt), minibatch, hp)`;
+    `learn(state, rolled, batch, key_epochs, hp) -> (state, metrics)` (the update phase);
     `iterate(state, hp) -> (state, metrics)`; `run_iterations(state, hp, n)`;
     `train(hp, key) -> (state, metrics)`.
     """
@@ -50,6 +51,7 @@ class Trainer(NamedTuple):
     init: Callable
     rollout: Callable
     update_step: Callable
+    learn: Callable
     iterate: Callable
     run_iterations: Callable
     train: Callable
@@ -178,6 +180,12 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
     def iterate(state: TrainState, hp: cfg.HParams) -> tuple[TrainState, dict]:
         """One iteration: rollout, then `epochs x num_minibatches` updates; per-iteration metrics."""
         rolled, batch, key_epochs = rollout(state, hp)
+        return learn(state, rolled, batch, key_epochs, hp)
+
+    def learn(
+        state: TrainState, rolled: TrainState, batch: losses.Transitions, key_epochs: jax.Array, hp: cfg.HParams
+    ) -> tuple[TrainState, dict]:
+        """The update phase: `epochs x num_minibatches` updates of `rolled` on `batch` (`state`: before rollout)."""
         params = (rolled.actor_params, rolled.critic_params, rolled.actor_opt, rolled.critic_opt)
         epoch_keys = jax.random.split(key_epochs, static.epochs)
         params, (c_loss, a_loss, kl, skipped) = lax.scan(lambda c, k: epoch(c, k, hp, batch), params, epoch_keys)
@@ -211,7 +219,7 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
         """The whole run: `init` then every iteration in one scan."""
         return run_iterations(init(hp, key), hp, static.num_iterations)
 
-    return Trainer(static, init, rollout, update_step, iterate, run_iterations, train)
+    return Trainer(static, init, rollout, update_step, learn, iterate, run_iterations, train)
 
 
 def make_train(static: cfg.StaticConfig) -> Callable[[cfg.HParams, jax.Array], tuple[TrainState, dict]]:

@@ -3,9 +3,6 @@
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-# See discount_jax/__init__.py: XLA's CPU scheduler can deadlock on our programs without it.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_enable_concurrency_optimized_scheduler=false").strip()
-
 import jax  # noqa: E402
 
 jax.config.update("jax_numpy_rank_promotion", "raise")

@@ -1,0 +1,517 @@
+"""`discount-jax bench`: our trainer against the MJX limit and against Brax's PPO, in one process (issue 6).
+
+For each task and run count R, side by side on one device:
+
+(a) `raw`: the task's own step (Brax, no transforms), `vmap` over R inside a
+    `lax.scan` of T steps with precomputed uniform random actions — the limit;
+(a') `env`: our wrapped `Env.step` (time feature, limit, fresh auto-reset, flip);
+(c) `rollout`: the trainer's rollout phase (policy, normaliser, episode
+    statistics, batch targets), per env step; and `learn`: the update phase at
+    the paper configuration (2048 transitions, 10 epochs x 32 minibatches of 64
+    = 320 Adam steps for actor and critic), per iteration;
+(b) the trainer's iteration at the paper configuration, composed from the two
+    measured phases: `2048 * rollout_step + learn`; throughput
+    `R * 2048 / iteration` env steps/s, counted as the paper counts them (one
+    env per run, branch successors of TD-Ex not counted);
+(d) compile time and (e) device memory (`Compiled.memory_analysis`) of the
+    full one-iteration program `vmap(run_iterations)` at the paper
+    configuration;
+(f) Brax's PPO trainer at its massively parallel configuration against ours at
+    the same configuration (many envs per run, GAE).
+
+Every timing: compiled ahead (`lower().compile()`), one warm-up call, then the
+median of `reps` calls each ended by `block_until_ready`.  A projection of the
+whole paper's GPU-hours from the measured rates closes the report.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as futures
+import dataclasses
+import datetime
+import threading
+import time
+from pathlib import Path
+from queue import Queue
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from discount_jax import config as cfg
+from discount_jax import envs, experiment as exp_mod, results
+from discount_jax.train import make_trainer
+
+PAPER_ROLLOUT, PAPER_MINIBATCHES, PAPER_EPOCHS = 2048, 32, 10
+
+
+@dataclasses.dataclass(frozen=True)
+class BraxConfig:
+    """Brax PPO's usual massively parallel configuration (its MuJoCo examples), and ours to match it."""
+
+    num_envs: int = 2048
+    unroll_length: int = 20
+    batch_size: int = 512  # Brax: trajectories of `unroll_length` per minibatch
+    num_minibatches: int = 32
+    updates_per_batch: int = 4  # epochs
+    gae_lambda: float = 0.95
+    discounting: float = 0.97
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.batch_size * self.num_minibatches * self.unroll_length
+
+    @property
+    def rollout_length(self) -> int:
+        """Our per-env rollout length that collects the same transitions per iteration."""
+        return self.steps_per_iteration // self.num_envs
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    tasks: tuple[str, ...]
+    runs: tuple[int, ...]
+    steps: int  # T: scan length of the stepping and rollout programs
+    reps: int
+    brax: BraxConfig | None
+    learn: tuple[int, int, int] = (PAPER_ROLLOUT, PAPER_MINIBATCHES, PAPER_EPOCHS)
+    compile_runs: int | None = None  # R of the full-program compile (None: the largest R <= 150)
+    compile_workers: int = 1
+    brax_tasks: tuple[str, ...] = ("halfcheetah",)  # (f) costs two compiles of big programs per task
+
+
+PRESETS = {
+    # What a 2-core CPU does in a few minutes.
+    "cpu": Preset(tasks=("halfcheetah",), runs=(1, 8), steps=16, reps=2, brax=None),
+    # The issue's table on one GPU.
+    "gpu": Preset(
+        tasks=("halfcheetah", "ant", "humanoid"), runs=(1, 150, 1050), steps=32, reps=3, brax=BraxConfig(),
+        compile_workers=8,
+    ),
+}
+
+
+def _timed(compiled: Callable, args: tuple, reps: int) -> float:
+    """Median seconds of `reps` calls after one warm-up call."""
+    jax.block_until_ready(compiled(*args))
+    times = []
+    for _ in range(reps):
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def _compile(lowered) -> tuple[Any, float]:
+    start = time.perf_counter()
+    compiled = lowered.compile()
+    return compiled, time.perf_counter() - start
+
+
+def _memory(compiled) -> dict[str, float]:
+    """Device bytes of a compiled program: arguments + outputs + temporaries - aliased."""
+    try:
+        m = compiled.memory_analysis()
+        total = m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes - m.alias_size_in_bytes
+        return {"program_gib": total / 2**30, "temp_gib": m.temp_size_in_bytes / 2**30}
+    except Exception:  # noqa: BLE001 - not every backend reports it
+        return {}
+
+
+def _hp_batch(runs: int, **options: Any) -> cfg.HParams:
+    return jax.tree.map(lambda x: np.repeat(x[None], runs, 0), cfg.hparams("ppo", **options))
+
+
+def _keys(runs: int, seed: int = 0) -> jax.Array:
+    return jax.random.split(jax.random.PRNGKey(seed), runs)
+
+
+# ------------------------------------------------------------------ the programs
+
+
+def stepping_programs(task: str, runs: int, steps: int, backend: str) -> dict[str, tuple[Any, tuple]]:
+    """(a) the task's raw step and (a') our wrapped step: lowered programs and their inputs."""
+    env = envs.make_env(task, backend=backend)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (steps, runs, env.action_size), minval=-1.0, maxval=1.0)
+
+    def raw(sim, acts):
+        step = jax.vmap(lambda s, a: env.task.step(s, a)[0])
+        return lax.scan(lambda s, a: (step(s, a), None), sim, acts)[0]
+
+    def wrapped(state, acts):
+        return lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), None), state, acts)[0]
+
+    sim = jax.jit(jax.vmap(env.task.reset))(_keys(runs))
+    state = jax.jit(jax.vmap(env.reset))(_keys(runs))
+    return {
+        "raw": (jax.jit(raw).lower(sim, actions), (sim, actions)),
+        "env": (jax.jit(wrapped).lower(state, actions), (state, actions)),
+    }
+
+
+def trainer_programs(
+    task: str, runs: int, steps: int, backend: str, learn: tuple[int, int, int], full: bool
+) -> dict[str, tuple[Any, tuple]]:
+    """(c) the rollout phase (T steps) and the update phase at the paper sizes; (d, e) the full iteration."""
+    rollout_length, minibatches, epochs = learn
+    hp = _hp_batch(runs)
+    short = cfg.StaticConfig(task=task, backend=backend, total_steps=steps, rollout_length=steps, num_minibatches=1,
+                             epochs=1)  # fmt: skip
+    paper = cfg.StaticConfig(task=task, backend=backend, total_steps=rollout_length, rollout_length=rollout_length,
+                             num_minibatches=minibatches, epochs=epochs)  # fmt: skip
+    short_trainer, trainer = make_trainer(short), make_trainer(paper)
+    state = jax.jit(jax.vmap(trainer.init))(hp, _keys(runs))
+    rollout = jax.jit(jax.vmap(short_trainer.rollout))
+    programs = {"rollout": (rollout.lower(state, hp), (state, hp))}
+    # The update phase on a batch of the paper's shape (its values do not change the work done).
+    shapes = jax.eval_shape(jax.vmap(trainer.rollout), state, hp)[1]
+    batch = _synthetic_batch(shapes)
+    key_epochs = _keys(runs, 2)
+    learn_fn = jax.jit(jax.vmap(trainer.learn))
+    programs["learn"] = (learn_fn.lower(state, state, batch, key_epochs, hp), (state, state, batch, key_epochs, hp))
+    if full:
+        iteration = jax.jit(jax.vmap(lambda s, h: trainer.run_iterations(s, h, 1)))
+        programs["iteration"] = (iteration.lower(state, hp), (state, hp))
+    return programs
+
+
+def _synthetic_batch(shapes):
+    key = iter(jax.random.split(jax.random.PRNGKey(3), len(jax.tree.leaves(shapes))))
+
+    def fill(s):
+        if jnp.issubdtype(s.dtype, jnp.integer):
+            return jnp.zeros(s.shape, s.dtype)
+        return 0.1 * jax.random.normal(next(key), s.shape, s.dtype)
+
+    batch = jax.tree.map(fill, shapes)
+    return batch.replace(mask=jnp.ones_like(batch.mask), extra_mask=jnp.ones_like(batch.extra_mask))
+
+
+def ours_at_brax_config(task: str, brax: BraxConfig, backend: str, reps: int) -> dict[str, Any]:
+    """Our trainer at Brax's configuration: `num_envs` envs, GAE, the same transitions and minibatches."""
+    static = cfg.StaticConfig(
+        task=task, backend=backend, num_envs=brax.num_envs, rollout_length=brax.rollout_length,
+        total_steps=brax.steps_per_iteration, num_minibatches=brax.num_minibatches, epochs=brax.updates_per_batch,
+    )  # fmt: skip
+    trainer = make_trainer(static)
+    hp = cfg.hparams("ppo", gamma_critic=brax.discounting, gae_lambda=brax.gae_lambda)
+    state = jax.jit(trainer.init)(hp, jax.random.PRNGKey(0))
+    compiled, compile_s = _compile(jax.jit(lambda s, h: trainer.run_iterations(s, h, 1)).lower(state, hp))
+    seconds = _timed(compiled, (state, hp), reps)
+    return {"steps_per_s": brax.steps_per_iteration / seconds, "iteration_s": seconds, "compile_s": compile_s}
+
+
+def brax_ppo(task: str, brax: BraxConfig, backend: str) -> dict[str, Any]:
+    """Brax's own PPO (`brax.training.agents.ppo.train`), two timed training epochs of one iteration each.
+
+    Networks are 64-64 like ours.  On jax >= 0.11, where `jax.device_put_replicated`
+    is gone, it is shimmed with `jax.device_put` of the stacked value (one device).
+    """
+    import functools
+
+    from brax import envs as brax_envs
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as ppo
+
+    shimmed = not hasattr(jax, "device_put_replicated")
+    if shimmed:
+        def device_put_replicated(x, devices):  # noqa: ANN001 - Brax's call signature
+            return jax.device_put(jax.tree.map(lambda a: jnp.stack([a] * len(devices)), x), devices[0])
+
+        jax.device_put_replicated = device_put_replicated
+    reports = []
+    network = functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=(64, 64),
+                                value_hidden_layer_sizes=(64, 64))  # fmt: skip
+    start = time.perf_counter()
+    with jax.numpy_rank_promotion("allow"):
+        ppo.train(
+            environment=brax_envs.get_environment(task, backend=backend),
+            num_timesteps=2 * brax.steps_per_iteration, num_evals=3, run_evals=False, episode_length=1000,
+            num_envs=brax.num_envs, unroll_length=brax.unroll_length, batch_size=brax.batch_size,
+            num_minibatches=brax.num_minibatches, num_updates_per_batch=brax.updates_per_batch,
+            discounting=brax.discounting, gae_lambda=brax.gae_lambda, normalize_observations=True,
+            network_factory=network, progress_fn=lambda step, metrics: reports.append(dict(metrics)), seed=0,
+        )  # fmt: skip
+    total_s = time.perf_counter() - start
+    sps = [float(r["training/sps"]) for r in reports if "training/sps" in r]
+    # The first epoch includes compilation; the last is steady state.
+    return {"steps_per_s": sps[-1] if sps else float("nan"), "epochs_timed": len(sps), "total_s": total_s,
+            "shim_device_put_replicated": shimmed}  # fmt: skip
+
+
+# ------------------------------------------------------------------ the benchmark
+
+
+def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, log=print,
+              on_update: Callable[[dict], None] | None = None) -> dict[str, Any]:  # fmt: skip
+    """Measures everything in `preset`; returns the report (also passed to `on_update` as it grows)."""
+    start = time.perf_counter()
+    report: dict[str, Any] = {
+        "date": datetime.date.today().isoformat(), "device": results.device_description(),
+        "versions": results.package_versions(), "preset": dataclasses.asdict(preset), "backend": backend,
+        "rows": [], "compile": [], "brax": [],
+    }  # fmt: skip
+    left = lambda: deadline_s - (time.perf_counter() - start)  # noqa: E731
+    update = lambda: on_update and on_update(report)  # noqa: E731
+    compile_runs = preset.compile_runs or max([r for r in preset.runs if r <= 150] or [min(preset.runs)])
+    full_at = {(t, compile_runs) for t in preset.tasks}
+    if "humanoid" in preset.tasks:
+        full_at.add(("humanoid", max(preset.runs)))  # (e): the largest humanoid program must fit
+    # A thread traces the programs in order and hands them to a pool of compilers (XLA compiles
+    # release the GIL); this thread times each one as soon as it is compiled, one at a time.
+    queue: Queue = Queue()
+    pool = futures.ThreadPoolExecutor(preset.compile_workers)
+
+    def produce() -> None:
+        try:
+            for task in preset.tasks:
+                for runs in preset.runs:
+                    progs = stepping_programs(task, runs, preset.steps, backend)
+                    full = (task, runs) in full_at
+                    progs |= trainer_programs(task, runs, preset.steps, backend, preset.learn, full)
+                    for name, (lowered, args) in progs.items():
+                        queue.put((task, runs, name, args, pool.submit(_compile, lowered)))
+                    log(f"traced {task} R={runs} ({time.perf_counter() - start:.0f} s)")
+        except BaseException as error:  # noqa: BLE001 - re-raised in the timing thread
+            queue.put(error)
+        queue.put(None)
+
+    producer = threading.Thread(target=produce, daemon=True)
+    producer.start()
+    timings: dict[tuple[str, int], dict[str, Any]] = {}
+    while (job := queue.get()) is not None:
+        if isinstance(job, BaseException):
+            raise job
+        task, runs, name, args, future = job
+        program, compile_s = future.result()
+        row = timings.setdefault((task, runs), {"task": task, "runs": runs})
+        row[f"{name}_compile_s"] = compile_s
+        if name == "iteration":  # (d, e): compiled, not run (its rollout is 2048 sequential steps)
+            report["compile"].append({"task": task, "runs": runs, "compile_s": compile_s,
+                                      "concurrent_compiles": preset.compile_workers, **_memory(program)})  # fmt: skip
+            log(f"{task} R={runs} full iteration program: compile {compile_s:.1f} s, {_memory(program)}")
+            update()
+            continue
+        if left() < 0:
+            row[f"{name}_skipped"] = "deadline"
+            continue
+        row[f"{name}_s"] = _timed(program, args, preset.reps)
+        log(f"{task} R={runs} {name}: {row[f'{name}_s']:.4f} s (compile {compile_s:.1f} s)")
+        if {"raw_s", "env_s", "rollout_s", "learn_s"} <= set(row) and row not in report["rows"]:
+            report["rows"].append(_derive(row, preset))
+            update()
+    pool.shutdown()
+    for task in preset.brax_tasks if preset.brax else ():
+        if left() < 60:
+            report["brax"].append({"task": task, "skipped": "deadline"})
+            continue
+        entry = {"task": task, **dataclasses.asdict(preset.brax)}
+        entry["ours"] = ours_at_brax_config(task, preset.brax, backend, preset.reps)
+        log(f"{task} ours at Brax's configuration: {entry['ours']['steps_per_s']:.0f} steps/s")
+        update()
+        try:
+            entry["brax"] = brax_ppo(task, preset.brax, backend)
+            entry["ours_over_brax"] = entry["ours"]["steps_per_s"] / entry["brax"]["steps_per_s"]
+        except Exception as error:  # noqa: BLE001 - report Brax's failure, keep our numbers
+            entry["brax"] = {"error": f"{type(error).__name__}: {error}"}
+        report["brax"].append(entry)
+        update()
+    try:
+        report["peak_bytes_in_use"] = jax.devices()[0].memory_stats()["peak_bytes_in_use"]
+    except Exception:  # noqa: BLE001 - the CPU reports no memory statistics
+        pass
+    report["projection"] = project_paper(report["rows"])
+    report["bench_s"] = time.perf_counter() - start
+    update()
+    return report
+
+
+def _derive(row: dict[str, Any], preset: Preset) -> dict[str, Any]:
+    """Per-step latencies, throughputs and the composed paper iteration (b)."""
+    steps, runs, rollout_length = preset.steps, row["runs"], preset.learn[0]
+    for name in ("raw", "env", "rollout"):
+        row[f"{name}_ms_per_step"] = 1e3 * row[f"{name}_s"] / steps
+        row[f"{name}_steps_per_s"] = runs * steps / row[f"{name}_s"]
+    row["learn_ms"] = 1e3 * row["learn_s"]
+    iteration_s = rollout_length * row["rollout_s"] / steps + row["learn_s"]
+    row["iteration_s"] = iteration_s
+    row["trainer_steps_per_s"] = runs * rollout_length / iteration_s
+    row["trainer_over_raw"] = row["trainer_steps_per_s"] / row["raw_steps_per_s"]
+    return row
+
+
+# ------------------------------------------------------------------ the projection
+
+
+def _interpolate(points: list[tuple[int, float]], runs: float) -> float:
+    """Piecewise-linear in R through the measured (R, seconds), flat below the least R.
+
+    Past the largest R it continues the last segment's slope, but never downwards: a
+    batch of more runs does not take less time (a falling slope is measurement noise).
+    """
+    r, y = map(np.asarray, zip(*sorted(points)))
+    if len(r) > 1 and runs > r[-1]:
+        return float(y[-1] + max(0.0, (y[-1] - y[-2]) / (r[-1] - r[-2])) * (runs - r[-1]))
+    return float(np.interp(runs, r, y))
+
+
+# Tasks without a measurement borrow the nearest measured one's rates (stated in the report).
+PROXY = {"hopper": "halfcheetah", "walker2d": "halfcheetah", "humanoidstandup": "humanoid"}
+
+
+def stage_runs(experiment: exp_mod.Experiment, scale: exp_mod.Scale) -> dict[str, int]:
+    """Runs per program of one task: the search and the final stage."""
+    cells = len(experiment.configs) * len(experiment.flips)
+    return {"search": cells * len(scale.lr_grid) * scale.search_seeds, "final": cells * scale.seeds}
+
+
+def project_paper(rows: list[dict[str, Any]], scale_name: str = "paper") -> dict[str, Any]:
+    """GPU-hours of every figure of SPEC §6 at `scale`, each (task, stage) one program run alone.
+
+    Stage time = iterations x (rollout_length x rollout step at R + learn at R),
+    with TD-Ex's branch successors priced as an env batch of `R x (1 + N_max)`.
+    """
+    scale = exp_mod.get_scale(scale_name)
+    rates: dict[str, dict[str, list]] = {}
+    for row in rows:
+        rates.setdefault(row["task"], {"step": [], "learn": []})
+        rates[row["task"]]["step"].append((row["runs"], row["rollout_ms_per_step"] / 1e3))
+        rates[row["task"]]["learn"].append((row["runs"], row["learn_s"]))
+    if not rates:
+        return {}
+    iterations = scale.total_steps // scale.rollout_length
+    figures, total_h, longest = [], 0.0, 0.0
+    for name in exp_mod.available_experiments():
+        experiment = exp_mod.load_experiment(name)
+        hours = 0.0
+        for task in experiment.tasks:
+            measured = task if task in rates else PROXY.get(task)
+            measured = measured if measured in rates else next(iter(rates))
+            static = experiment_static(experiment, scale, task)
+            for stage, runs in stage_runs(experiment, scale).items():
+                env_batch = runs * (1 + static.n_max)
+                step = _interpolate(rates[measured]["step"], env_batch)
+                seconds = iterations * (scale.rollout_length * step + _interpolate(rates[measured]["learn"], runs))
+                hours += seconds / 3600
+                longest = max(longest, seconds / 3600)
+        figures.append({"experiment": name, "gpu_hours": hours})
+        total_h += hours
+    return {"scale": scale_name, "iterations": iterations, "figures": figures, "total_gpu_hours": total_h,
+            "longest_program_hours": longest, "measured_tasks": sorted(rates), "proxies": PROXY}  # fmt: skip
+
+
+def experiment_static(experiment: exp_mod.Experiment, scale: exp_mod.Scale, task: str) -> cfg.StaticConfig:
+    from discount_jax.sweep import static_for
+
+    return static_for(experiment, scale, task)
+
+
+# ------------------------------------------------------------------ report
+
+
+def render_markdown(report: dict[str, Any]) -> str:
+    dev = report["device"]
+    v = report["versions"]
+    lines = [
+        f"Device: {dev['device_kind']} ({dev['platform']}), {report['date']}; jax {v.get('jax')}, "
+        f"brax {v.get('brax')}, mujoco {v.get('mujoco')}, mujoco-mjx {v.get('mujoco-mjx')}; "
+        f"T = {report['preset']['steps']} steps per stepping program, median of {report['preset']['reps']}.",
+        "",
+        "| task | R | (a) raw MJX ms/step | raw steps/s | our env ms/step | (c) rollout ms/step | (c) learn ms/iter "
+        "| (b) trainer steps/s | (b)/(a) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in report["rows"]:
+        lines.append(
+            f"| {r['task']} | {r['runs']} | {r['raw_ms_per_step']:.2f} | {r['raw_steps_per_s']:,.0f} | "
+            f"{r['env_ms_per_step']:.2f} | {r['rollout_ms_per_step']:.2f} | {r['learn_ms']:.1f} | "
+            f"{r['trainer_steps_per_s']:,.0f} | {r['trainer_over_raw']:.2f} |"
+        )
+    if report["compile"]:
+        lines += ["", "| full iteration program | R | (d) compile s | (e) program memory GiB |", "|---|---|---|---|"]
+        for c in report["compile"]:
+            mem = f"{c['program_gib']:.2f}" if "program_gib" in c else "n/a"
+            lines.append(f"| {c['task']} | {c['runs']} | {c['compile_s']:.1f} | {mem} |")
+    for b in report["brax"]:
+        if "skipped" in b:
+            lines.append(f"\n(f) {b['task']}: skipped ({b['skipped']})")
+            continue
+        brax_sps = b["brax"].get("steps_per_s", float("nan"))
+        lines.append(
+            f"\n(f) {b['task']} at Brax's configuration ({b['num_envs']} envs, unroll {b['unroll_length']}, "
+            f"{b['num_minibatches']} minibatches, {b['updates_per_batch']} updates per batch): ours "
+            f"{b['ours']['steps_per_s']:,.0f} steps/s, Brax {brax_sps:,.0f} steps/s"
+            + (f", ours/Brax {b['ours_over_brax']:.2f}" if "ours_over_brax" in b else f" ({b['brax'].get('error')})")
+        )
+    p = report.get("projection")
+    if p:
+        lines += ["", f"Projection ({p['scale']} scale, {p['iterations']} iterations per run, each program alone "
+                      f"on one device; measured: {', '.join(p['measured_tasks'])}):", "",
+                  "| figure | GPU-hours |", "|---|---|"]  # fmt: skip
+        lines += [f"| {f['experiment']} | {f['gpu_hours']:,.1f} |" for f in p["figures"]]
+        lines.append(f"| **total** | **{p['total_gpu_hours']:,.1f}** |")
+        lines.append(f"\nLongest single program: {p['longest_program_hours']:,.1f} h.")
+    return "\n".join(lines) + "\n"
+
+
+def _add_bench(sub) -> None:
+    p = sub.add_parser("bench", help="measure our trainer against raw MJX stepping and Brax's PPO")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--preset", default="auto", choices=("auto", *PRESETS), help="auto: gpu on a GPU, else cpu")
+    p.add_argument("--tasks", default=None, help="comma-separated tasks (default: the preset's)")
+    p.add_argument("--runs", default=None, help="comma-separated run counts R (default: the preset's)")
+    p.add_argument("--steps", type=int, default=None, help="scan length T of the stepping programs")
+    p.add_argument("--no-brax", action="store_true")
+    p.add_argument("--backend", default="mjx")
+    p.add_argument("--deadline", type=float, default=1e9, help="stop timing after this many seconds")
+    p.add_argument("--force", action="store_true")
+
+
+def preset_from_args(args) -> Preset:
+    name = args.preset if args.preset != "auto" else ("gpu" if jax.default_backend() == "gpu" else "cpu")
+    preset = PRESETS[name]
+    changes: dict[str, Any] = {}
+    if args.tasks:
+        changes["tasks"] = tuple(t.strip() for t in args.tasks.split(","))
+        for task in changes["tasks"]:
+            if task not in envs.TASKS:
+                raise ValueError(f"unknown task {task!r}; allowed: {', '.join(envs.TASKS)}")
+    if args.runs:
+        changes["runs"] = tuple(int(r) for r in args.runs.split(","))
+        if any(r < 1 for r in changes["runs"]):
+            raise ValueError(f"run counts must be >= 1, got {args.runs!r}")
+    if args.steps is not None:
+        if args.steps < 1:
+            raise ValueError(f"--steps must be >= 1, got {args.steps}")
+        changes["steps"] = args.steps
+    if args.no_brax:
+        changes["brax"] = None
+    return dataclasses.replace(preset, **changes)
+
+
+def _bench(args) -> int:
+    preset = preset_from_args(args)
+    if args.backend not in envs.BACKENDS:
+        raise ValueError(f"unknown backend {args.backend!r}; allowed: {', '.join(envs.BACKENDS)}")
+    out = results.prepare_out_dir(args.out, force=args.force)
+
+    def write(report: dict) -> None:
+        results.atomic_write_json(out / "bench.json", report)
+        results.atomic_write_bytes(out / "bench.md", render_markdown(report).encode())
+
+    report = run_bench(preset, backend=args.backend, deadline_s=args.deadline, log=lambda m: print(m, flush=True),
+                       on_update=write)  # fmt: skip
+    write(report)
+    print(render_markdown(report))
+    return 0
+
+
+def _register() -> None:
+    from discount_jax import cli
+
+    cli.register("bench", _add_bench, _bench)
+
+
+_register()

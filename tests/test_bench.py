@@ -1,0 +1,64 @@
+"""Issue 6: the benchmark's measurements at a tiny size on the probe task, and its paper projection by hand."""
+
+import json
+
+import numpy as np
+import pytest
+
+from discount_jax import bench, cli, experiment as E
+
+TINY = bench.Preset(tasks=("probe",), runs=(1, 3), steps=4, reps=1, brax=None, learn=(64, 4, 2))
+
+
+@pytest.fixture(scope="module")
+def report():
+    return bench.run_bench(TINY, log=lambda message: None)
+
+
+def test_every_phase_is_measured_for_every_run_count(report):
+    assert [(r["task"], r["runs"]) for r in report["rows"]] == [("probe", 1), ("probe", 3)]
+    for row in report["rows"]:
+        for key in ("raw_ms_per_step", "env_ms_per_step", "rollout_ms_per_step", "learn_ms", "trainer_steps_per_s"):
+            assert np.isfinite(row[key]) and row[key] > 0, key
+        # (b) is composed from the measured phases: R * rollout_length / (rollout_length * step + learn).
+        iteration = 64 * row["rollout_s"] / 4 + row["learn_s"]
+        assert row["trainer_steps_per_s"] == pytest.approx(row["runs"] * 64 / iteration)
+        assert row["trainer_over_raw"] == pytest.approx(row["trainer_steps_per_s"] / row["raw_steps_per_s"])
+    (full,) = report["compile"]  # the largest R <= 150 gets the full one-iteration program compiled
+    assert full["runs"] == 3 and full["compile_s"] > 0 and full["program_gib"] > 0
+    assert report["projection"]["total_gpu_hours"] > 0 and report["device"]["platform"] == "cpu"
+    text = bench.render_markdown(report)
+    assert "| probe | 3 |" in text and "**total**" in text
+
+
+def test_projection_by_hand():
+    # 10 ms per env step at any R, no learning cost: a stage is 977 * 2048 * 0.01 s.
+    rows = [dict(task="halfcheetah", runs=r, rollout_ms_per_step=10.0, learn_s=0.0) for r in (1, 1000)]
+    p = bench.project_paper(rows)
+    stage_h = 977 * 2048 * 0.01 / 3600
+    ppo_gamma = next(f for f in p["figures"] if f["experiment"] == "ppo-gamma")
+    assert ppo_gamma["gpu_hours"] == pytest.approx(6 * 2 * stage_h)  # 6 tasks x (search, final)
+    assert p["measured_tasks"] == ["halfcheetah"] and p["longest_program_hours"] == pytest.approx(stage_h)
+    assert p["total_gpu_hours"] == pytest.approx(sum(f["gpu_hours"] for f in p["figures"]))
+
+
+def test_interpolation_and_stage_sizes():
+    points = [(1, 1.0), (101, 2.0), (201, 4.0)]
+    assert bench._interpolate(points, 51) == pytest.approx(1.5)
+    assert bench._interpolate(points, 301) == pytest.approx(6.0)  # linear past the largest R
+    assert bench._interpolate(points, 0.5) == pytest.approx(1.0)
+    assert bench._interpolate([(1, 2.0), (3, 1.0)], 1000) == pytest.approx(1.0)  # noise never extrapolates down
+    runs = bench.stage_runs(E.load_experiment("ppo-gamma"), E.SCALES["paper"])
+    assert runs == {"search": 5 * 10 * 3, "final": 5 * 30}
+    assert bench.BraxConfig().rollout_length == 160 and bench.BraxConfig().steps_per_iteration == 327_680
+
+
+def test_bench_command_refuses_bad_input_and_writes_its_report(tmp_path, monkeypatch):
+    assert cli.main(["bench", "--out", str(tmp_path / "x"), "--tasks", "nope"]) == 2
+    assert cli.main(["bench", "--out", str(tmp_path / "x"), "--runs", "0"]) == 2
+    monkeypatch.setitem(bench.PRESETS, "cpu", TINY)
+    out = tmp_path / "bench"
+    assert cli.main(["bench", "--out", str(out), "--preset", "cpu", "--runs", "2", "--steps", "2"]) == 0
+    written = json.loads((out / "bench.json").read_text())
+    assert [r["runs"] for r in written["rows"]] == [2] and (out / "bench.md").read_text().startswith("Device:")
+    assert cli.main(["bench", "--out", str(out), "--preset", "cpu"]) == 2  # never over old results
