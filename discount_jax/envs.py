@@ -30,6 +30,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from discount_jax import resets
+
 TIME_FEATURE_SCALE = 1000.0
 DEFAULT_TIME_LIMIT = 1000
 FLIP_THRESHOLD = 0.05
@@ -117,11 +119,18 @@ class BraxTask:
     with it allowed even where the caller (our tests) raises on it.
     """
 
-    def __init__(self, name: str, backend: str, **kwargs: Any):
+    def __init__(self, name: str, backend: str, mjx_solver: tuple[int, int] | None = None, **kwargs: Any):
         from brax import envs as brax_envs
 
         self.name = name
         self.brax_env = brax_envs.get_environment(name, backend=backend, **kwargs)
+        if mjx_solver is not None:
+            # Opt-in, changes the physics (BENCHMARKS.md gives its fidelity): MuJoCo's solver and
+            # line-search iteration caps, as Brax already sets them for ant and humanoid (1, 4).
+            iterations, ls_iterations = mjx_solver
+            self.brax_env.sys = self.brax_env.sys.tree_replace(
+                {"opt.iterations": iterations, "opt.ls_iterations": ls_iterations}
+            )
         # Brax's `observation_size` runs a reset eagerly; the shape alone is enough.
         shape = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape
         self.observation_size = int(shape[-1])
@@ -246,13 +255,22 @@ class Env:
         )
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
-        """`transition`, then a fresh random reset if the transition was terminal."""
+        """`transition`, then a fresh random reset if the transition was terminal.
+
+        The reset is computed only where (and when) an episode ended, also in a
+        vmapped batch (`resets.masked_reset`); its value is `reset(key_reset, t0)`.
+        """
         key_reset, key_next = jax.random.split(state.key)
         nxt = self.transition(state, action)
-        fresh = self.reset(key_reset, state.flip_t0)
+        fresh = resets.masked_reset(self._start)(nxt.done, key_reset, state.flip_t0)
         keep = nxt.done > 0.5
-        merged = jax.tree.map(lambda a, b: jnp.where(keep, a, b), (fresh.sim, fresh.obs, fresh.t), (nxt.sim, nxt.obs, nxt.t))
+        merged = jax.tree.map(lambda a, b: jnp.where(keep, a, b), fresh, (nxt.sim, nxt.obs, nxt.t))
         return nxt.replace(sim=merged[0], obs=merged[1], t=merged[2], key=key_next)
+
+    def _start(self, key: jax.Array, flip_t0: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
+        """The parts of a fresh reset that replace a terminal state: `(sim, obs, t)`."""
+        fresh = self.reset(key, flip_t0)
+        return fresh.sim, fresh.obs, fresh.t
 
     def branch(self, state: EnvState, actions: jax.Array) -> EnvState:
         """N successors of `S_t` (same `t`), one per row of `actions` [N, action_size].
@@ -264,12 +282,25 @@ class Env:
         return jax.vmap(self.transition, in_axes=(None, 0))(state, actions)
 
 
+def check_mjx_solver(task: str, backend: str, mjx_solver: Any) -> None:
+    """`mjx_solver` must be `(iterations, ls_iterations)`, integers >= 1, for a MuJoCo task on mjx."""
+    if backend != "mjx" or task not in MUJOCO_TASKS:
+        raise ValueError(f"mjx_solver applies to the MuJoCo tasks on the mjx backend, got {task!r} on {backend!r}")
+    if (
+        not isinstance(mjx_solver, (tuple, list))
+        or len(mjx_solver) != 2
+        or any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in mjx_solver)
+    ):
+        raise ValueError(f"mjx_solver must be (iterations, ls_iterations), integers >= 1, got {mjx_solver!r}")
+
+
 def make_env(
     task: str,
     *,
     backend: str = "mjx",
     flip_t0: int | None = None,
     time_limit: int = DEFAULT_TIME_LIMIT,
+    mjx_solver: tuple[int, int] | None = None,
     **task_kwargs: Any,
 ) -> Env:
     """The wrapped environment for `task` (SPEC §1).
@@ -278,7 +309,9 @@ def make_env(
     backend by name) or `"probe"` (a pure-JAX chain, see `ProbeTask`; its
     options go in `task_kwargs`).  `flip_t0` is the default flip step (None:
     no flip; `flip_step(gamma)` gives the paper's); `reset` can override it
-    with a traced per-run value.
+    with a traced per-run value.  `mjx_solver=(iterations, ls_iterations)`
+    caps MuJoCo's solver (opt-in: it changes the physics; `(4, 4)` keeps
+    halfcheetah within its chaos baseline at 4x the speed, BENCHMARKS.md).
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")
@@ -287,6 +320,9 @@ def make_env(
     if isinstance(time_limit, bool) or not isinstance(time_limit, int) or time_limit < 1:
         raise ValueError(f"time_limit must be an integer >= 1, got {time_limit!r}")
     t0 = resolve_flip_t0(flip_t0)
+    if mjx_solver is not None:
+        check_mjx_solver(task, backend, mjx_solver)
+        task_kwargs["mjx_solver"] = tuple(mjx_solver)
     if task == "probe":
         raw = ProbeTask(**task_kwargs)
     else:

@@ -1,0 +1,88 @@
+"""Masked auto-resets: the same values as resetting everywhere, with real branches under nested vmap."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from discount_jax import envs, resets
+
+
+def toy_reset(key, t0):
+    return {"x": jax.random.normal(key, (3,)), "t0": 2 * t0}
+
+
+def reference(done, keys, t0):
+    """What a reset everywhere, selected where done, gives (zeros elsewhere)."""
+    full = jax.vmap(toy_reset)(keys, t0)
+    return jax.tree.map(lambda f: jnp.where((done > 0.5).reshape((-1,) + (1,) * (f.ndim - 1)), f, 0), full)
+
+
+@pytest.mark.parametrize("ended", [[], [5], [0, 9], [1, 2, 3, 4, 5, 6, 7]])  # none, <= K = 2 slots, > K
+def test_masked_reset_equals_resetting_everywhere(ended):
+    n = 12
+    done = jnp.zeros(n).at[jnp.asarray(ended, jnp.int32)].set(1.0)
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+    t0 = jnp.arange(n, dtype=jnp.int32)
+    fresh = jax.jit(jax.vmap(resets.masked_reset(toy_reset)))(done, keys, t0)
+    want = reference(done, keys, t0)
+    for k in want:
+        np.testing.assert_array_equal(fresh[k], want[k])
+    # Nested (runs x envs) and with an unbatched t0, the same values.
+    nested = jax.vmap(jax.vmap(resets.masked_reset(toy_reset), (0, 0, None)), (0, 0, None))
+    got = jax.jit(nested)(done.reshape(3, 4), keys.reshape(3, 4, 2), jnp.int32(7))
+    want = reference(done, keys, jnp.full(n, 7, jnp.int32))
+    for k in want:
+        np.testing.assert_array_equal(got[k].reshape(want[k].shape), want[k])
+
+
+def test_unbatched_masked_reset_branches():
+    key = jax.random.PRNGKey(1)
+    fresh = resets.masked_reset(toy_reset)
+    np.testing.assert_array_equal(fresh(jnp.float32(1.0), key, jnp.int32(3))["x"], toy_reset(key, 3)["x"])
+    assert float(jnp.abs(fresh(jnp.float32(0.0), key, jnp.int32(3))["x"]).sum()) == 0.0
+
+
+def test_nested_vmap_keeps_one_real_branch_over_the_merged_batch():
+    nested = jax.vmap(jax.vmap(resets.masked_reset(toy_reset)))
+    args = (jnp.zeros((3, 4)), jax.random.split(jax.random.PRNGKey(0), 12).reshape(3, 4, 2), jnp.zeros((3, 4), jnp.int32))
+    conds = list(_equations(jax.make_jaxpr(nested)(*args).jaxpr, "cond"))
+    assert len(conds) == 1 and len(conds[0].params["branches"]) == 3  # none / packed / every, at the top
+    assert conds[0].invars[0].aval.shape == ()  # an unbatched predicate: not turned into a select
+
+
+def _equations(jaxpr, name):
+    """Every equation called `name` in `jaxpr` and the jaxprs inside it (calls, branches)."""
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == name:
+            yield eqn
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    yield from _equations(inner, name)
+
+
+def test_env_step_under_nested_vmap_equals_the_plain_reset_everywhere():
+    env = envs.make_env("probe", length=3)
+    runs, per_run = 2, 3
+    keys = jax.random.split(jax.random.PRNGKey(0), runs * per_run).reshape(runs, per_run, 2)
+    state = jax.vmap(jax.vmap(env.reset))(keys)
+    step = jax.jit(jax.vmap(jax.vmap(env.step)))
+
+    def plain(s, a):  # the definition: a fresh reset of the state's key wherever the episode ended
+        key_reset, key_next = jax.random.split(s.key)
+        nxt = env.transition(s, a)
+        fresh = env.reset(key_reset, s.flip_t0)
+        pick = lambda f, x: jnp.where(nxt.done > 0.5, f, x)  # noqa: E731
+        return nxt.replace(sim=jax.tree.map(pick, fresh.sim, nxt.sim), obs=pick(fresh.obs, nxt.obs),
+                           t=pick(fresh.t, nxt.t), key=key_next)  # fmt: skip
+
+    plain_step = jax.jit(jax.vmap(jax.vmap(plain)))
+    ours = theirs = state
+    for i in range(7):  # episodes of 3 steps: resets at steps 3 and 6
+        action = jax.random.uniform(jax.random.PRNGKey(i), (runs, per_run, env.action_size), minval=-1, maxval=1)
+        ours, theirs = step(ours, action), plain_step(theirs, action)
+        for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(theirs)):
+            np.testing.assert_array_equal(a, b)
+    assert int(ours.t[0, 0]) == 1  # 7 steps = two episodes of 3, then one step
