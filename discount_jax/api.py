@@ -71,7 +71,7 @@ def run(
     *,
     algorithm: str = "ppo",
     seeds: int | Sequence[int] = 1,
-    total_steps: int = 2_000_000,
+    total_steps: int = 2_000_896,
     **options: Any,
 ) -> pd.DataFrame:
     """Trains one configuration for each seed in one compiled program; one row per (seed, iteration).

@@ -17,12 +17,14 @@ def _add_train(sub) -> None:
     p.add_argument("--task", required=True, help=f"one of {', '.join(envs.TASKS)}")
     p.add_argument("--algorithm", default="ppo", help=f"one of {', '.join(cfg.ALGORITHMS)}")
     p.add_argument("--seeds", type=int, default=1, help="number of seeds (0..n-1), one compiled program")
-    p.add_argument("--total-steps", type=int, default=2_000_000)
+    p.add_argument("--total-steps", type=int, default=2_000_896, help="977 iterations of 2048: the first multiple >= 2e6")
     p.add_argument("--rollout-length", type=int, default=2048)
     p.add_argument("--num-envs", type=int, default=1)
     p.add_argument("--num-minibatches", type=int, default=32)
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--backend", default="mjx")
+    p.add_argument("--mjx-solver", default=None, metavar="IT,LS",
+                   help="opt-in: cap MuJoCo's solver and line-search iterations (changes the physics)")  # fmt: skip
     p.add_argument("--gamma-actor", type=float, default=1.0)
     p.add_argument("--gamma-critic", type=float, default=0.99)
     p.add_argument("--gamma", type=float, default=None, help="objective discount (default: gamma-critic)")
@@ -52,6 +54,11 @@ def _train(args: argparse.Namespace) -> int:
         gamma=gamma, horizon=args.horizon, fhtd_param=args.fhtd_param, n_extra=args.n_extra,
         lr_actor=args.lr_actor, critic_lr_ratio=args.critic_lr_ratio, flip_t0=flip_t0,
     )  # fmt: skip
+    if args.mjx_solver is not None:
+        try:
+            options["mjx_solver"] = tuple(int(v) for v in args.mjx_solver.split(","))
+        except ValueError:
+            raise ValueError(f"--mjx-solver must be IT,LS (two integers), got {args.mjx_solver!r}") from None
     start = time.perf_counter()
     frame = api.run(args.task, algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)
     results.atomic_write_table(out / f"results.{args.format}", frame)

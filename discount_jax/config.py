@@ -35,7 +35,7 @@ class StaticConfig:
     """
 
     task: str = "halfcheetah"
-    total_steps: int = 2_000_000
+    total_steps: int = 2_000_896  # 977 x 2048, the first whole number of paper iterations >= 2e6
     backend: str = "mjx"
     rollout_length: int = 2048
     num_envs: int = 1
@@ -49,6 +49,7 @@ class StaticConfig:
     episode_window: int = 100
     metric_window: int = 10
     task_kwargs: tuple[tuple[str, Any], ...] = ()
+    mjx_solver: tuple[int, int] | None = None  # opt-in physics change, see envs.make_env
 
     def __post_init__(self) -> None:
         if self.task not in envs.TASKS:
@@ -71,6 +72,8 @@ class StaticConfig:
                 f"total_steps = {self.total_steps} must be a multiple of the steps per iteration "
                 f"(rollout_length * num_envs = {self.batch_size})"
             )
+        if self.mjx_solver is not None:
+            envs.check_mjx_solver(self.task, self.backend, self.mjx_solver)
         if not self.hidden_sizes or any(not isinstance(h, int) or h < 1 for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be a non-empty tuple of positive integers, got {self.hidden_sizes!r}")
 
@@ -88,7 +91,10 @@ class StaticConfig:
         return self.total_steps // self.batch_size
 
     def make_env(self) -> envs.Env:
-        return envs.make_env(self.task, backend=self.backend, time_limit=self.time_limit, **dict(self.task_kwargs))
+        return envs.make_env(
+            self.task, backend=self.backend, time_limit=self.time_limit, mjx_solver=self.mjx_solver,
+            **dict(self.task_kwargs),
+        )  # fmt: skip
 
 
 def _check_int(name: str, value: Any, *, low: int) -> None:

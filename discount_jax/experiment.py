@@ -61,11 +61,12 @@ class Scale:
     num_envs: int = 1
     chunk_iterations: int = 10
     checkpoint_every: int = 1  # chunks
+    mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
 
     def static_options(self) -> dict[str, Any]:
         return dict(
             total_steps=self.total_steps, rollout_length=self.rollout_length, num_minibatches=self.num_minibatches,
-            epochs=self.epochs, num_envs=self.num_envs,
+            epochs=self.epochs, num_envs=self.num_envs, mjx_solver=self.mjx_solver,
         )  # fmt: skip
 
 

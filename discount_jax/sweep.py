@@ -18,6 +18,7 @@ multiple of the device count with copies of run 0 that are dropped.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import shutil
@@ -393,16 +394,30 @@ def _add_sweep(sub) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--no-plot", action="store_true")
     p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first")
+    p.add_argument("--mjx-solver", type=_solver, default=None, metavar="IT,LS",
+                   help="opt-in: cap MuJoCo's solver and line-search iterations (changes the physics)")  # fmt: skip
+
+
+def _solver(text: str) -> tuple[int, int]:
+    try:
+        iterations, ls_iterations = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected IT,LS (two integers), got {text!r}") from None
+    return iterations, ls_iterations
 
 
 def _sweep(args) -> int:
     if args.distributed:
         jax.distributed.initialize()
     experiment = exp_mod.load_experiment(args.experiment)
-    exp_mod.get_scale(args.scale)
+    scale = exp_mod.get_scale(args.scale)
+    if args.mjx_solver is not None:
+        scale = dataclasses.replace(scale, mjx_solver=args.mjx_solver)
+        for task in experiment.tasks_at(args.scale):
+            envs.check_mjx_solver(task, "mjx", args.mjx_solver)
     table = run_sweep(
-        experiment, args.scale, args.out, resume=args.resume, force=args.force, progress=not args.no_progress,
-        plot=not args.no_plot,
+        experiment, args.scale, args.out, scale=scale, resume=args.resume, force=args.force,
+        progress=not args.no_progress, plot=not args.no_plot,
     )  # fmt: skip
     final = table[(table.stage == "final") & (table.iteration == table.iteration.max())]
     summary = final.groupby(["task", "flip", "config"], sort=False)[experiment.metric].mean()

@@ -35,6 +35,19 @@ def test_bad_task_backend_and_t0_raise_before_compiling():
         dj.make_env("probe", time_limit=0)
 
 
+def test_mjx_solver_option_caps_the_solver_and_rejects_bad_values():
+    assert dj.make_env("hopper").task.brax_env.sys.opt.ls_iterations == 50  # its XML: 4 iterations, 50 line search
+    sys = dj.make_env("hopper", mjx_solver=(4, 2)).task.brax_env.sys
+    assert (int(sys.opt.iterations), int(sys.opt.ls_iterations)) == (4, 2)
+    for bad in [(0, 4), (4,), (4, 4.0), "4,4"]:
+        with pytest.raises(ValueError, match="mjx_solver must be"):
+            dj.make_env("hopper", mjx_solver=bad)
+    with pytest.raises(ValueError, match="mjx backend"):
+        dj.make_env("probe", mjx_solver=(4, 4))
+    with pytest.raises(ValueError, match="mjx_solver must be"):
+        dj.StaticConfig(task="hopper", total_steps=2048, mjx_solver=(0, 1))
+
+
 def test_wrong_action_shapes_raise():
     env = dj.make_env("probe")
     state = env.reset(jax.random.PRNGKey(0))
