@@ -80,6 +80,7 @@ class Preset:
     compile_runs: int | None = None  # R of the full-program compile (None: the largest R <= 150)
     compile_workers: int = 1
     brax_tasks: tuple[str, ...] = ("halfcheetah",)  # (f) costs two compiles of big programs per task
+    full_program: bool = True  # (d, e): compile the full one-iteration program
 
 
 PRESETS = {
@@ -256,11 +257,12 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
     left = lambda: deadline_s - (time.perf_counter() - start)  # noqa: E731
     update = lambda: on_update and on_update(report)  # noqa: E731
     compile_runs = preset.compile_runs or max([r for r in preset.runs if r <= 150] or [min(preset.runs)])
-    full_at = {(t, compile_runs) for t in preset.tasks}
-    if "humanoid" in preset.tasks:
+    full_at = {(t, compile_runs) for t in preset.tasks} if preset.full_program else set()
+    if "humanoid" in preset.tasks and preset.full_program:
         full_at.add(("humanoid", max(preset.runs)))  # (e): the largest humanoid program must fit
     # A thread traces the programs in order and hands them to a pool of compilers (XLA compiles
-    # release the GIL); this thread times each one as soon as it is compiled, one at a time.
+    # release the GIL). Timing starts once every compile is done: a compile running beside a
+    # timed program slows its kernel launches (measured: 40x on a 320-step learner phase).
     queue: Queue = Queue()
     pool = futures.ThreadPoolExecutor(preset.compile_workers)
 
@@ -280,11 +282,15 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
 
     producer = threading.Thread(target=produce, daemon=True)
     producer.start()
-    timings: dict[tuple[str, int], dict[str, Any]] = {}
+    jobs = []
     while (job := queue.get()) is not None:
         if isinstance(job, BaseException):
             raise job
-        task, runs, name, args, future = job
+        jobs.append(job)
+    futures.wait([job[-1] for job in jobs])
+    log(f"compiled {len(jobs)} programs ({time.perf_counter() - start:.0f} s)")
+    timings: dict[tuple[str, int], dict[str, Any]] = {}
+    for task, runs, name, args, future in jobs:
         program, compile_s = future.result()
         row = timings.setdefault((task, runs), {"task": task, "runs": runs})
         row[f"{name}_compile_s"] = compile_s
@@ -464,6 +470,7 @@ def _add_bench(sub) -> None:
     p.add_argument("--runs", default=None, help="comma-separated run counts R (default: the preset's)")
     p.add_argument("--steps", type=int, default=None, help="scan length T of the stepping programs")
     p.add_argument("--no-brax", action="store_true")
+    p.add_argument("--no-full-program", action="store_true", help="skip (d, e): the full program's compile")
     p.add_argument("--backend", default="mjx")
     p.add_argument("--deadline", type=float, default=1e9, help="stop timing after this many seconds")
     p.add_argument("--force", action="store_true")
@@ -488,6 +495,8 @@ def preset_from_args(args) -> Preset:
         changes["steps"] = args.steps
     if args.no_brax:
         changes["brax"] = None
+    if args.no_full_program:
+        changes["full_program"] = False
     return dataclasses.replace(preset, **changes)
 
 
