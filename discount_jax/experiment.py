@@ -85,6 +85,25 @@ SCALES = {
     # of the 2048-step rollout; we run the 977 whole iterations that reach it (2,000,896 steps).
     "paper": Scale(total_steps=PAPER_STEPS, seeds=30, search_seeds=3, lr_grid=PAPER_LR_GRID, chunk_iterations=25),
 }
+def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, int] | None = None) -> Scale:
+    """`scale` with the opt-in protocol and physics changes (both off by default: the paper's setup).
+
+    `envs_per_run = E` runs E envs per run for `rollout_length / E` steps each: the same transitions per
+    iteration, 1/E of the sequential env steps of a program.
+    """
+    if isinstance(envs_per_run, bool) or not isinstance(envs_per_run, int) or envs_per_run < 1:
+        raise ValueError(f"envs_per_run must be an integer >= 1, got {envs_per_run!r}")
+    if scale.rollout_length % (envs_per_run * scale.num_envs):
+        raise ValueError(
+            f"envs_per_run = {envs_per_run} must divide the rollout length {scale.rollout_length} "
+            f"(x num_envs {scale.num_envs})"
+        )
+    return dataclasses.replace(
+        scale, num_envs=scale.num_envs * envs_per_run, rollout_length=scale.rollout_length // envs_per_run,
+        mjx_solver=mjx_solver if mjx_solver is not None else scale.mjx_solver,
+    )  # fmt: skip
+
+
 FINAL_SEED_OFFSET = 1000  # final-stage seeds are disjoint from the search's
 
 

@@ -394,6 +394,9 @@ def _add_sweep(sub) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--no-plot", action="store_true")
     p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first")
+    p.add_argument("--envs-per-run", type=int, default=1, metavar="E",
+                   help="opt-in protocol: E envs per run, rollout length / E each (the same transitions per "
+                        "iteration, 1/E of the sequential steps); the paper's is 1")  # fmt: skip
     p.add_argument("--mjx-solver", type=_solver, default=None, metavar="IT,LS",
                    help="opt-in: cap MuJoCo's solver and line-search iterations (changes the physics)")  # fmt: skip
 
@@ -410,9 +413,9 @@ def _sweep(args) -> int:
     if args.distributed:
         jax.distributed.initialize()
     experiment = exp_mod.load_experiment(args.experiment)
-    scale = exp_mod.get_scale(args.scale)
+    scale = exp_mod.with_options(exp_mod.get_scale(args.scale), envs_per_run=args.envs_per_run,
+                                 mjx_solver=args.mjx_solver)  # fmt: skip
     if args.mjx_solver is not None:
-        scale = dataclasses.replace(scale, mjx_solver=args.mjx_solver)
         for task in experiment.tasks_at(args.scale):
             envs.check_mjx_solver(task, "mjx", args.mjx_solver)
     table = run_sweep(
