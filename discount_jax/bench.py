@@ -392,7 +392,7 @@ def project_paper(rows: list[dict[str, Any]], scale_name: str = "paper") -> dict
     for name in exp_mod.available_experiments():
         experiment = exp_mod.load_experiment(name)
         hours = 0.0
-        for task in experiment.tasks:
+        for task in experiment.tasks_at(scale_name):
             measured = task if task in rates else PROXY.get(task)
             measured = measured if measured in rates else next(iter(rates))
             static = experiment_static(experiment, scale, task)
