@@ -132,50 +132,56 @@ def _keys(runs: int, seed: int = 0) -> jax.Array:
 # ------------------------------------------------------------------ the programs
 
 
-def stepping_programs(task: str, runs: int, steps: int, backend: str) -> dict[str, tuple[Any, tuple]]:
-    """(a) the task's raw step and (a') our wrapped step: lowered programs and their inputs."""
-    env = envs.make_env(task, backend=backend)
-    actions = jax.random.uniform(jax.random.PRNGKey(1), (steps, runs, env.action_size), minval=-1.0, maxval=1.0)
+class TaskPrograms:
+    """The benchmark's programs of one task for any R <= `max_runs`.
 
-    def raw(sim, acts):
-        step = jax.vmap(lambda s, a: env.task.step(s, a)[0])
-        return lax.scan(lambda s, a: (step(s, a), None), sim, acts)[0]
+    Start states, train states and the synthetic batch are made once at `max_runs` and
+    sliced per R (each made program compiles a reset; doing it per R tripled the set-up).
+    """
 
-    def wrapped(state, acts):
-        return lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), None), state, acts)[0]
+    def __init__(self, task: str, backend: str, steps: int, learn: tuple[int, int, int], max_runs: int):
+        rollout_length, minibatches, epochs = learn
+        self.steps = steps
+        self.env = envs.make_env(task, backend=backend)
+        short = cfg.StaticConfig(task=task, backend=backend, total_steps=steps, rollout_length=steps,
+                                 num_minibatches=1, epochs=1)  # fmt: skip
+        paper = cfg.StaticConfig(task=task, backend=backend, total_steps=rollout_length,
+                                 rollout_length=rollout_length, num_minibatches=minibatches, epochs=epochs)  # fmt: skip
+        self.short_trainer, self.trainer = make_trainer(short), make_trainer(paper)
+        keys, self.hp = _keys(max_runs), _hp_batch(max_runs)
+        self.sim = jax.jit(jax.vmap(self.env.task.reset))(keys)
+        self.env_state = jax.jit(jax.vmap(self.env.reset))(keys)
+        self.train_state = jax.jit(jax.vmap(self.trainer.init))(self.hp, keys)
+        # The update phase runs on a batch of the paper's shape (its values do not change the work done).
+        self.batch = _synthetic_batch(jax.eval_shape(jax.vmap(self.trainer.rollout), self.train_state, self.hp)[1])
+        self.key_epochs = _keys(max_runs, 2)
 
-    sim = jax.jit(jax.vmap(env.task.reset))(_keys(runs))
-    state = jax.jit(jax.vmap(env.reset))(_keys(runs))
-    return {
-        "raw": (jax.jit(raw).lower(sim, actions), (sim, actions)),
-        "env": (jax.jit(wrapped).lower(state, actions), (state, actions)),
-    }
+    def programs(self, runs: int, full: bool) -> dict[str, tuple[Any, tuple]]:
+        """(a) raw step, (a') our step, (c) rollout and learner phases, (d, e) the full iteration if `full`."""
+        env, head = self.env, lambda tree: jax.tree.map(lambda x: x[:runs], tree)  # noqa: E731
+        actions = jax.random.uniform(jax.random.PRNGKey(1), (self.steps, runs, env.action_size), minval=-1.0,
+                                     maxval=1.0)  # fmt: skip
 
+        def raw(sim, acts):
+            step = jax.vmap(lambda s, a: env.task.step(s, a)[0])
+            return lax.scan(lambda s, a: (step(s, a), None), sim, acts)[0]
 
-def trainer_programs(
-    task: str, runs: int, steps: int, backend: str, learn: tuple[int, int, int], full: bool
-) -> dict[str, tuple[Any, tuple]]:
-    """(c) the rollout phase (T steps) and the update phase at the paper sizes; (d, e) the full iteration."""
-    rollout_length, minibatches, epochs = learn
-    hp = _hp_batch(runs)
-    short = cfg.StaticConfig(task=task, backend=backend, total_steps=steps, rollout_length=steps, num_minibatches=1,
-                             epochs=1)  # fmt: skip
-    paper = cfg.StaticConfig(task=task, backend=backend, total_steps=rollout_length, rollout_length=rollout_length,
-                             num_minibatches=minibatches, epochs=epochs)  # fmt: skip
-    short_trainer, trainer = make_trainer(short), make_trainer(paper)
-    state = jax.jit(jax.vmap(trainer.init))(hp, _keys(runs))
-    rollout = jax.jit(jax.vmap(short_trainer.rollout))
-    programs = {"rollout": (rollout.lower(state, hp), (state, hp))}
-    # The update phase on a batch of the paper's shape (its values do not change the work done).
-    shapes = jax.eval_shape(jax.vmap(trainer.rollout), state, hp)[1]
-    batch = _synthetic_batch(shapes)
-    key_epochs = _keys(runs, 2)
-    learn_fn = jax.jit(jax.vmap(trainer.learn))
-    programs["learn"] = (learn_fn.lower(state, state, batch, key_epochs, hp), (state, state, batch, key_epochs, hp))
-    if full:
-        iteration = jax.jit(jax.vmap(lambda s, h: trainer.run_iterations(s, h, 1)))
-        programs["iteration"] = (iteration.lower(state, hp), (state, hp))
-    return programs
+        def wrapped(state, acts):
+            return lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), None), state, acts)[0]
+
+        sim, env_state, state, hp = head(self.sim), head(self.env_state), head(self.train_state), head(self.hp)
+        batch, key_epochs = head(self.batch), head(self.key_epochs)
+        learn_args = (state, state, batch, key_epochs, hp)
+        programs = {
+            "raw": (jax.jit(raw).lower(sim, actions), (sim, actions)),
+            "env": (jax.jit(wrapped).lower(env_state, actions), (env_state, actions)),
+            "rollout": (jax.jit(jax.vmap(self.short_trainer.rollout)).lower(state, hp), (state, hp)),
+            "learn": (jax.jit(jax.vmap(self.trainer.learn)).lower(*learn_args), learn_args),
+        }
+        if full:
+            iteration = jax.jit(jax.vmap(lambda s, h: self.trainer.run_iterations(s, h, 1)))
+            programs["iteration"] = (iteration.lower(state, hp), (state, hp))
+        return programs
 
 
 def _synthetic_batch(shapes):
@@ -269,10 +275,9 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
     def produce() -> None:
         try:
             for task in preset.tasks:
+                builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs))
                 for runs in preset.runs:
-                    progs = stepping_programs(task, runs, preset.steps, backend)
-                    full = (task, runs) in full_at
-                    progs |= trainer_programs(task, runs, preset.steps, backend, preset.learn, full)
+                    progs = builder.programs(runs, (task, runs) in full_at)
                     for name, (lowered, args) in progs.items():
                         queue.put((task, runs, name, args, pool.submit(_compile, lowered)))
                     log(f"traced {task} R={runs} ({time.perf_counter() - start:.0f} s)")
