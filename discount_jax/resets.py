@@ -13,10 +13,10 @@ one at 1050 runs on an H100 (BENCHMARKS.md).
 runs within a grid — into one, so the predicates below are about the whole
 batch and stay real branches:
 
-- no episode ended anywhere: no reset is computed;
-- at most `K = ceil(n / 8)` ended: their indices are packed into K slots
-  (`nonzero(size=K)`), reset there, and scattered back;
-- more ended: every entry is reset.
+- the indices of the ended entries are packed into `K = ceil(n / 8)` slots
+  (`nonzero(size=K)`), reset there and scattered back, K at a time, in a
+  `while` loop of `ceil(ended / K)` rounds: none when no episode ended, one
+  when few did.  One copy of the reset's code is compiled.
 
 The values are the same reset of the same key as the plain version: only the
 amount of work changes.
@@ -50,24 +50,23 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.
         shape_of = jax.eval_shape(reset, keys[0], t0[0])
         ended = done > 0.5
         count = jnp.sum(ended.astype(jnp.int32))
+        rank = jnp.cumsum(ended.astype(jnp.int32)) - 1  # the order of each ended entry among them
 
-        def none(_):
-            return zeros(shape_of, n)
-
-        def packed(_):
-            # Unused slots point past the end: their (wasted) resets are dropped by the scatter.
-            (index,) = jnp.nonzero(ended, size=slots, fill_value=n)
+        def reset_next(carry):
+            # The ended entries of ranks [first, first + slots), packed; unused slots point past
+            # the end, and their (wasted) resets are dropped by the scatter.
+            first, out = carry
+            chosen = ended & (rank >= first) & (rank < first + slots)
+            (index,) = jnp.nonzero(chosen, size=slots, fill_value=n)
             source = jnp.minimum(index, n - 1)
             fresh = jax.vmap(reset)(keys[source], t0[source])
-            return jax.tree.map(lambda z, f: z.at[index].set(f, mode="drop"), zeros(shape_of, n), fresh)
+            return first + slots, jax.tree.map(lambda z, f: z.at[index].set(f, mode="drop"), out, fresh)
 
-        def every(_):
-            fresh = jax.vmap(reset)(keys, t0)
-            mask = lambda f: jnp.where(ended.reshape((n,) + (1,) * (f.ndim - 1)), f, jnp.zeros((), f.dtype))  # noqa: E731
-            return jax.tree.map(mask, fresh)
+        def rounds(_):  # ceil(count / slots) rounds; one copy of the reset's code
+            return lax.while_loop(lambda carry: carry[0] < count, reset_next, (jnp.int32(0), zeros(shape_of, n)))[1]
 
-        branch = jnp.where(count == 0, 0, jnp.where(count <= slots, 1, 2))
-        return lax.switch(branch, (none, packed, every), None)
+        # The outer branch keeps the loop (and its carry) out of the common step where nothing ended.
+        return lax.cond(count > 0, rounds, lambda _: zeros(shape_of, n), None)
 
     @flat.def_vmap
     def flat_rule(axis_size: int, in_batched, done, keys, t0):

@@ -18,7 +18,7 @@ def reference(done, keys, t0):
     return jax.tree.map(lambda f: jnp.where((done > 0.5).reshape((-1,) + (1,) * (f.ndim - 1)), f, 0), full)
 
 
-@pytest.mark.parametrize("ended", [[], [5], [0, 9], [1, 2, 3, 4, 5, 6, 7]])  # none, <= K = 2 slots, > K
+@pytest.mark.parametrize("ended", [[], [5], [0, 9], [1, 2, 3, 4, 5, 6, 7], list(range(12))])  # 0 to 6 rounds
 def test_masked_reset_equals_resetting_everywhere(ended):
     n = 12
     done = jnp.zeros(n).at[jnp.asarray(ended, jnp.int32)].set(1.0)
@@ -43,12 +43,15 @@ def test_unbatched_masked_reset_branches():
     assert float(jnp.abs(fresh(jnp.float32(0.0), key, jnp.int32(3))["x"]).sum()) == 0.0
 
 
-def test_nested_vmap_keeps_one_real_branch_over_the_merged_batch():
+def test_nested_vmap_resets_in_packed_rounds_over_the_merged_batch():
     nested = jax.vmap(jax.vmap(resets.masked_reset(toy_reset)))
     args = (jnp.zeros((3, 4)), jax.random.split(jax.random.PRNGKey(0), 12).reshape(3, 4, 2), jnp.zeros((3, 4), jnp.int32))
-    conds = list(_equations(jax.make_jaxpr(nested)(*args).jaxpr, "cond"))
-    assert len(conds) == 1 and len(conds[0].params["branches"]) == 3  # none / packed / every, at the top
-    assert conds[0].invars[0].aval.shape == ()  # an unbatched predicate: not turned into a select
+    jaxpr = jax.make_jaxpr(nested)(*args).jaxpr
+    (loop,) = _equations(jaxpr, "while")  # rounds of packed resets, at the top
+    # The toy reset draws normals (erf_inv): only for the K = 2 packed slots, never for all 12 entries.
+    draws = [e.outvars[0].aval.shape for e in _equations(jaxpr, "erf_inv")]
+    assert draws and all(shape == (2, 3) for shape in draws)
+    assert loop.params["cond_jaxpr"].jaxpr.outvars[0].aval.shape == ()  # an unbatched predicate
 
 
 def _equations(jaxpr, name):
