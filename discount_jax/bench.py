@@ -149,9 +149,11 @@ class TaskPrograms:
                                  rollout_length=rollout_length, num_minibatches=minibatches, epochs=epochs)  # fmt: skip
         self.short_trainer, self.trainer = make_trainer(short), make_trainer(paper)
         keys, self.hp = _keys(max_runs), _hp_batch(max_runs)
-        self.sim = jax.jit(jax.vmap(self.env.task.reset))(keys)
-        self.env_state = jax.jit(jax.vmap(self.env.reset))(keys)
         self.train_state = jax.jit(jax.vmap(self.trainer.init))(self.hp, keys)
+        # The stepping programs start from the trainer's start states (one env per run): one compile
+        # of a reset instead of three.
+        self.env_state = jax.tree.map(lambda x: x[:, 0], self.train_state.env_state)
+        self.sim = self.env_state.sim
         # The update phase runs on a batch of the paper's shape (its values do not change the work done).
         self.batch = _synthetic_batch(jax.eval_shape(jax.vmap(self.trainer.rollout), self.train_state, self.hp)[1])
         self.key_epochs = _keys(max_runs, 2)
