@@ -277,6 +277,9 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
     def produce() -> None:
         try:
             for task in preset.tasks:
+                if left() < 0:  # tracing and compiling count against the deadline too
+                    log(f"deadline: {task} and the tasks after it not traced")
+                    break
                 builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs))
                 for runs in preset.runs:
                     progs = builder.programs(runs, (task, runs) in full_at)
@@ -290,11 +293,14 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
     producer = threading.Thread(target=produce, daemon=True)
     producer.start()
     jobs = []
-    while (job := queue.get()) is not None:
-        if isinstance(job, BaseException):
-            raise job
-        jobs.append(job)
-    futures.wait([job[-1] for job in jobs])
+    try:
+        while (job := queue.get()) is not None:
+            if isinstance(job, BaseException):
+                raise job
+            jobs.append(job)
+        futures.wait([job[-1] for job in jobs])
+    finally:
+        pool.shutdown(cancel_futures=True)
     log(f"compiled {len(jobs)} programs ({time.perf_counter() - start:.0f} s)")
     timings: dict[tuple[str, int], dict[str, Any]] = {}
     for task, runs, name, args, future in jobs:
@@ -315,7 +321,6 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
         if {"raw_s", "env_s", "rollout_s", "learn_s"} <= set(row) and row not in report["rows"]:
             report["rows"].append(_derive(row, preset))
             update()
-    pool.shutdown()
     for task in preset.brax_tasks if preset.brax else ():
         if left() < 60:
             report["brax"].append({"task": task, "skipped": "deadline"})
@@ -385,6 +390,8 @@ def project_paper(rows: list[dict[str, Any]], scale_name: str = "paper") -> dict
 
     Stage time = iterations x (rollout_length x rollout step at R + learn at R),
     with TD-Ex's branch successors priced as an env batch of `R x (1 + N_max)`.
+    Tasks need rows at two or more R.  Known approximations: FHTD's `h_max` critic
+    heads (1024 for parameterisation 2) are priced as one head; one env per run.
     """
     scale = exp_mod.get_scale(scale_name)
     rates: dict[str, dict[str, list]] = {}
@@ -392,6 +399,8 @@ def project_paper(rows: list[dict[str, Any]], scale_name: str = "paper") -> dict
         rates.setdefault(row["task"], {"step": [], "learn": []})
         rates[row["task"]]["step"].append((row["runs"], row["rollout_ms_per_step"] / 1e3))
         rates[row["task"]]["learn"].append((row["runs"], row["learn_s"]))
+    # One R per task gives no slope: a 1080-run program would be priced as the measured R.
+    rates = {task: r for task, r in rates.items() if len({runs for runs, _ in r["step"]}) >= 2}
     if not rates:
         return {}
     iterations = scale.total_steps // scale.rollout_length

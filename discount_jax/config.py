@@ -74,6 +74,8 @@ class StaticConfig:
             )
         if self.mjx_solver is not None:
             envs.check_mjx_solver(self.task, self.backend, self.mjx_solver)
+            if not isinstance(self.mjx_solver, tuple):  # the config is a cache key: keep it hashable
+                object.__setattr__(self, "mjx_solver", tuple(self.mjx_solver))
         if not self.hidden_sizes or any(not isinstance(h, int) or h < 1 for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be a non-empty tuple of positive integers, got {self.hidden_sizes!r}")
 

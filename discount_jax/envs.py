@@ -258,7 +258,8 @@ class Env:
         """`transition`, then a fresh random reset if the transition was terminal.
 
         The reset is computed only where (and when) an episode ended, also in a
-        vmapped batch (`resets.masked_reset`); its value is `reset(key_reset, t0)`.
+        vmapped batch (`resets.masked_reset`); its value is `reset(key_reset, t0)`
+        (to float rounding: a batch of fewer resets may compile differently).
         """
         key_reset, key_next = jax.random.split(state.key)
         nxt = self.transition(state, action)

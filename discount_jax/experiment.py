@@ -93,14 +93,11 @@ def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, 
     """
     if isinstance(envs_per_run, bool) or not isinstance(envs_per_run, int) or envs_per_run < 1:
         raise ValueError(f"envs_per_run must be an integer >= 1, got {envs_per_run!r}")
-    if scale.rollout_length % (envs_per_run * scale.num_envs):
-        raise ValueError(
-            f"envs_per_run = {envs_per_run} must divide the rollout length {scale.rollout_length} "
-            f"(x num_envs {scale.num_envs})"
-        )
+    if scale.rollout_length % envs_per_run:
+        raise ValueError(f"envs_per_run = {envs_per_run} must divide the rollout length {scale.rollout_length}")
     return dataclasses.replace(
         scale, num_envs=scale.num_envs * envs_per_run, rollout_length=scale.rollout_length // envs_per_run,
-        mjx_solver=mjx_solver if mjx_solver is not None else scale.mjx_solver,
+        mjx_solver=tuple(mjx_solver) if mjx_solver is not None else scale.mjx_solver,  # hashable
     )  # fmt: skip
 
 

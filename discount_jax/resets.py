@@ -13,13 +13,17 @@ one at 1050 runs on an H100 (BENCHMARKS.md).
 runs within a grid — into one, so the predicates below are about the whole
 batch and stay real branches:
 
-- the indices of the ended entries are packed into `K = ceil(n / 8)` slots
-  (`nonzero(size=K)`), reset there and scattered back, K at a time, in a
-  `while` loop of `ceil(ended / K)` rounds: none when no episode ended, one
-  when few did.  One copy of the reset's code is compiled.
+- the batch is cut into one block per device (`blocks`), and in each block
+  the indices of the ended entries are packed into `K = ceil(size / 8)`
+  slots (`nonzero(size=K)`), reset there and scattered back, K at a time,
+  in a `while` loop of `ceil(max ended per block / K)` rounds: none when no
+  episode ended, one when few did.  One copy of the reset's code is compiled.
+  When every env ends at once (a time limit reached in step) that is 8
+  rounds of `n / 8` resets, once per episode.
 
-The values are the same reset of the same key as the plain version: only the
-amount of work changes.
+The values are the same reset of the same key as the plain version, up to
+floating-point reassociation (XLA compiles a batch of K resets differently
+from one of n; with MJX they differ by ~1e-6): only the amount of work changes.
 """
 
 from __future__ import annotations
@@ -35,6 +39,17 @@ from jax.custom_batching import custom_vmap
 SLOT_FRACTION = 8  # K = ceil(n / SLOT_FRACTION) packed reset slots for a batch of n
 
 
+def blocks(n: int) -> int:
+    """Blocks the merged batch is packed in: one per device when they divide it.
+
+    The sweep shards the run axis (the outermost, so the merged axis is run-major)
+    over all devices; packing per block keeps each device's resets on that device
+    instead of gathering every ended env of the whole batch onto every device.
+    """
+    devices = jax.device_count()
+    return devices if n % devices == 0 else 1
+
+
 def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.Array, jax.Array, jax.Array], Any]:
     """`fresh(done, key, t0)`: `reset(key, t0)` where `done`, zeros where not; see the module docstring."""
 
@@ -44,29 +59,40 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.
 
     @custom_vmap
     def flat(done: jax.Array, keys: jax.Array, t0: jax.Array) -> Any:
-        """The batched case on one merged axis of length n."""
+        """The batched case on one merged axis of length n, packed per block of n / B entries."""
         n = done.shape[0]
-        slots = max(1, math.ceil(n / SLOT_FRACTION))
-        shape_of = jax.eval_shape(reset, keys[0], t0[0])
-        ended = done > 0.5
-        count = jnp.sum(ended.astype(jnp.int32))
-        rank = jnp.cumsum(ended.astype(jnp.int32)) - 1  # the order of each ended entry among them
+        key_spec = jax.ShapeDtypeStruct(keys.shape[1:], keys.dtype)
+        shape_of = jax.eval_shape(reset, key_spec, jax.ShapeDtypeStruct(t0.shape[1:], t0.dtype))
+        if n == 0:
+            return zeros(shape_of, 0)
+        b = blocks(n)
+        size = n // b
+        slots = max(1, math.ceil(size / SLOT_FRACTION))
+        block = lambda x: x.reshape((b, size) + x.shape[1:])  # noqa: E731
+        ended = block(done > 0.5)  # [B, size]
+        keys, t0 = block(keys), block(t0)
+        count = jnp.sum(ended.astype(jnp.int32), axis=1)  # per block
+        rank = jnp.cumsum(ended.astype(jnp.int32), axis=1) - 1  # the order of each ended entry in its block
 
         def reset_next(carry):
-            # The ended entries of ranks [first, first + slots), packed; unused slots point past
-            # the end, and their (wasted) resets are dropped by the scatter.
+            # Per block, the ended entries of ranks [first, first + slots), packed; unused slots point
+            # past the block's end, and their (wasted) resets are dropped by the scatter.
             first, out = carry
             chosen = ended & (rank >= first) & (rank < first + slots)
-            (index,) = jnp.nonzero(chosen, size=slots, fill_value=n)
-            source = jnp.minimum(index, n - 1)
-            fresh = jax.vmap(reset)(keys[source], t0[source])
-            return first + slots, jax.tree.map(lambda z, f: z.at[index].set(f, mode="drop"), out, fresh)
+            index = jax.vmap(lambda c: jnp.nonzero(c, size=slots, fill_value=size)[0])(chosen)  # [B, slots]
+            source = jnp.minimum(index, size - 1)
+            take = lambda x: jnp.take_along_axis(x, source.reshape(source.shape + (1,) * (x.ndim - 2)), axis=1)  # noqa: E731
+            fresh = jax.vmap(jax.vmap(reset))(take(keys), take(t0))
+            put = jax.vmap(lambda z, i, f: z.at[i].set(f, mode="drop"))
+            return first + slots, jax.tree.map(lambda z, f: put(z, index, f), out, fresh)
 
-        def rounds(_):  # ceil(count / slots) rounds; one copy of the reset's code
-            return lax.while_loop(lambda carry: carry[0] < count, reset_next, (jnp.int32(0), zeros(shape_of, n)))[1]
+        def rounds(_):  # ceil(max block count / slots) rounds; one copy of the reset's code
+            start = (jnp.int32(0), jax.tree.map(block, zeros(shape_of, n)))
+            out = lax.while_loop(lambda carry: carry[0] < jnp.max(count), reset_next, start)[1]
+            return jax.tree.map(lambda y: y.reshape((n,) + y.shape[2:]), out)
 
         # The outer branch keeps the loop (and its carry) out of the common step where nothing ended.
-        return lax.cond(count > 0, rounds, lambda _: zeros(shape_of, n), None)
+        return lax.cond(jnp.max(count) > 0, rounds, lambda _: zeros(shape_of, n), None)
 
     @flat.def_vmap
     def flat_rule(axis_size: int, in_batched, done, keys, t0):

@@ -36,6 +36,23 @@ def test_masked_reset_equals_resetting_everywhere(ended):
         np.testing.assert_array_equal(got[k].reshape(want[k].shape), want[k])
 
 
+@pytest.mark.parametrize("ended", [[], [4], [0, 1, 2, 3, 11], list(range(12))])
+def test_packing_per_device_block_gives_the_same_values(monkeypatch, ended):
+    monkeypatch.setattr(resets, "blocks", lambda n: 3)  # as on 3 devices: blocks of 4 entries, 1 slot each
+    n = 12
+    done = jnp.zeros(n).at[jnp.asarray(ended, jnp.int32)].set(1.0)
+    keys, t0 = jax.random.split(jax.random.PRNGKey(2), n), jnp.arange(n, dtype=jnp.int32)
+    fresh = jax.jit(jax.vmap(resets.masked_reset(toy_reset)))(done, keys, t0)
+    want = reference(done, keys, t0)
+    for k in want:
+        np.testing.assert_array_equal(fresh[k], want[k])
+
+
+def test_an_empty_batch_resets_nothing():
+    fresh = jax.vmap(resets.masked_reset(toy_reset))(jnp.zeros(0), jnp.zeros((0, 2), jnp.uint32), jnp.zeros(0, jnp.int32))
+    assert fresh["x"].shape == (0, 3) and fresh["t0"].shape == (0,)
+
+
 def test_unbatched_masked_reset_branches():
     key = jax.random.PRNGKey(1)
     fresh = resets.masked_reset(toy_reset)
@@ -50,7 +67,7 @@ def test_nested_vmap_resets_in_packed_rounds_over_the_merged_batch():
     (loop,) = _equations(jaxpr, "while")  # rounds of packed resets, at the top
     # The toy reset draws normals (erf_inv): only for the K = 2 packed slots, never for all 12 entries.
     draws = [e.outvars[0].aval.shape for e in _equations(jaxpr, "erf_inv")]
-    assert draws and all(shape == (2, 3) for shape in draws)
+    assert draws and all(shape == (1, 2, 3) for shape in draws)  # one block (one device), 2 slots
     assert loop.params["cond_jaxpr"].jaxpr.outvars[0].aval.shape == ()  # an unbatched predicate
 
 

@@ -163,6 +163,7 @@ def test_opt_in_protocol_and_physics_options_keep_the_transitions_per_iteration(
     assert (static.num_envs, static.rollout_length, static.batch_size) == (8, 256, 2048)
     assert static.num_iterations == 977 and static.mjx_solver == (4, 4) and static.minibatch_size == 64
     assert E.with_options(paper) == paper  # both off by default
+    assert hash(sweep.static_for(E.load_experiment("ppo-gamma"), E.with_options(paper, mjx_solver=[4, 4]), "ant"))
     with pytest.raises(ValueError, match="must divide the rollout length 2048"):
         E.with_options(paper, envs_per_run=3)
     with pytest.raises(ValueError, match="envs_per_run must be an integer >= 1"):
