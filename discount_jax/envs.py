@@ -311,8 +311,9 @@ def make_env(
     options go in `task_kwargs`).  `flip_t0` is the default flip step (None:
     no flip; `flip_step(gamma)` gives the paper's); `reset` can override it
     with a traced per-run value.  `mjx_solver=(iterations, ls_iterations)`
-    caps MuJoCo's solver (opt-in: it changes the physics; `(4, 4)` keeps
-    halfcheetah within its chaos baseline at 4x the speed, BENCHMARKS.md).
+    caps MuJoCo's solver (opt-in: it changes the physics; `(4, 4)` kept
+    halfcheetah within its chaos baseline at 4.1x the speed on an H100,
+    2026-12-13, BENCHMARKS.md).
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")

@@ -5,7 +5,7 @@ state.  Written plainly — `where(done, reset(key), next)` — a batch computes
 reset for every env at every step, because under `vmap` a `cond` on a batched
 predicate becomes a `select` that evaluates both sides.  A Brax MJX reset runs
 `mjx.forward` (solver included), which made our halfcheetah step 1.7x the raw
-one at 1050 runs on an H100 (BENCHMARKS.md).
+one at 1050 runs on an H100 (2026-12-13, BENCHMARKS.md).
 
 `masked_reset(reset)` returns `fresh(done, key, t0)`: `reset(key, t0)` where
 `done > 0.5`, and zeros elsewhere (the caller selects).  Its batching rule

@@ -62,3 +62,10 @@ def test_bench_command_refuses_bad_input_and_writes_its_report(tmp_path, monkeyp
     written = json.loads((out / "bench.json").read_text())
     assert [r["runs"] for r in written["rows"]] == [2] and (out / "bench.md").read_text().startswith("Device:")
     assert cli.main(["bench", "--out", str(out), "--preset", "cpu"]) == 2  # never over old results
+
+
+def test_the_deadline_covers_tracing_and_one_run_count_gives_no_projection():
+    late = bench.run_bench(TINY, deadline_s=-1.0, log=lambda message: None)
+    assert late["rows"] == [] and late["compile"] == [] and late["projection"] == {}
+    rows = [dict(task="halfcheetah", runs=150, rollout_ms_per_step=10.0, learn_s=0.0)]
+    assert bench.project_paper(rows) == {}  # no slope from one R: refuse rather than price 1080 runs as 150

@@ -7,6 +7,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import jax
 import numpy as np
 import pandas as pd
 import pytest
@@ -168,3 +169,23 @@ def test_opt_in_protocol_and_physics_options_keep_the_transitions_per_iteration(
         E.with_options(paper, envs_per_run=3)
     with pytest.raises(ValueError, match="envs_per_run must be an integer >= 1"):
         E.with_options(paper, envs_per_run=0)
+
+
+def test_checkpoints_round_trip_zero_size_leaves(tmp_path):
+    # MJX states hold zero-size arrays (e.g. `act`), which orbax refuses to save.
+    payload = {"state": {"w": np.arange(6, dtype=np.float32).reshape(2, 3), "act": np.zeros((2, 0), np.float32)},
+               "metrics": {"episode_return": np.array([[1.0, np.nan]])}}  # fmt: skip
+    checkpoints = sweep._Checkpoints(tmp_path / "ckpt")
+    checkpoints.save(3, payload)
+    template = jax.tree.map(np.zeros_like, payload)
+    restored = checkpoints.restore(checkpoints.latest(), template)
+    checkpoints.close()
+    assert checkpoints.latest() == 3 and restored["state"]["act"].shape == (2, 0)
+    np.testing.assert_array_equal(restored["state"]["w"], payload["state"]["w"])
+    np.testing.assert_array_equal(restored["metrics"]["episode_return"], payload["metrics"]["episode_return"])
+
+
+def test_python_dash_m_is_the_command_with_every_subcommand():
+    out = subprocess.run([sys.executable, "-m", "discount_jax", "--help"], capture_output=True, text=True, check=True)
+    for command in ("train", "sweep", "plot", "mrp", "bench"):
+        assert command in out.stdout
