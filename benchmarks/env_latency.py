@@ -835,34 +835,28 @@ def render_md(rep):
                 key = (p['task'], p['backend'], p['opt'],
                        p['batch'] if p.get('vmap', True) else '1 (no vmap)')
                 rows.setdefault(key, {})[g] = p
-        L.append('## ms per env step (whole batch; median of repeats)\n')
-        L.append('| task | backend | physics | batch | ' + ' | '.join(cols) + ' |')
-        L.append('|---|---|---|---|' + '---|' * len(cols))
-        for key in sorted(rows, key=lambda k: (k[0], k[1] != 'mjx', k[1], k[2] != 'default',
-                                               k[2], -(k[3] if isinstance(k[3], int) else 0))):
-            cells = []
-            for g in cols:
-                p = rows[key].get(g)
-                if p is None:
-                    cells.append('')
-                elif 'ms_per_env_step' in p:
-                    cells.append(f"{p['ms_per_env_step']:.3f}")
-                else:
-                    cells.append(p.get('skipped') or ('err' if 'error' in p else 'n/a'))
-            L.append(f'| {key[0]} | {key[1]} | {key[2]} | {key[3]} | ' + ' | '.join(cells) + ' |')
-        L.append('')
-        L.append('## env steps per second (batch x T / median time)\n')
-        L.append('| task | backend | physics | batch | ' + ' | '.join(cols) + ' |')
-        L.append('|---|---|---|---|' + '---|' * len(cols))
-        for key in sorted(rows, key=lambda k: (k[0], k[1] != 'mjx', k[1], k[2] != 'default',
-                                               k[2], -(k[3] if isinstance(k[3], int) else 0))):
-            cells = []
-            for g in cols:
-                p = rows[key].get(g)
-                cells.append(f"{p['env_steps_per_s']:,.0f}" if p and 'env_steps_per_s' in p
-                             else '')
-            L.append(f'| {key[0]} | {key[1]} | {key[2]} | {key[3]} | ' + ' | '.join(cells) + ' |')
-        L.append('')
+        order = sorted(rows, key=lambda k: (k[0], k[1] != 'mjx', k[1], k[2] != 'default',
+                                            k[2], -(k[3] if isinstance(k[3], int) else 0)))
+
+        def table(title, cell):
+            L.append(title)
+            L.append('| task | backend | physics | batch | ' + ' | '.join(cols) + ' |')
+            L.append('|---|---|---|---|' + '---|' * len(cols))
+            for key in order:
+                cells = [cell(rows[key].get(g)) for g in cols]
+                L.append(f'| {key[0]} | {key[1]} | {key[2]} | {key[3]} | ' + ' | '.join(cells) + ' |')
+            L.append('')
+
+        def latency(p):
+            if p is None:
+                return ''
+            if 'ms_per_env_step' in p:
+                return f"{p['ms_per_env_step']:.3f}"
+            return p.get('skipped') or ('err' if 'error' in p else 'n/a')
+
+        table('## ms per env step (whole batch; median of repeats)\n', latency)
+        table('## env steps per second (batch x T / median time)\n',
+              lambda p: f"{p['env_steps_per_s']:,.0f}" if p and 'env_steps_per_s' in p else '')
         L.append('## compile time (s) and HLO of batch-1 programs\n')
         L.append('| group | program | t_compile | fusions (static) | whiles (static) | '
                  'kernels/env step (solver while at max iters) | same at 1 iter | '
@@ -977,27 +971,22 @@ def fidelity_main(args):
                     'jax': jax.__version__, 'date': datetime.date.today().isoformat(),
                     'x64': bool(jax.config.jax_enable_x64)}
 
-    def rollout(env, keys, acts):
-        st = jax.vmap(env.reset)(keys)
-
+    def run_from(env, st, acts):
         def body(s, a):
             s = jax.vmap(env.step)(s, a)
             return s, (s.pipeline_state.q, s.reward)
         _, (qs, rs) = jax.lax.scan(body, st, acts)
         return qs, rs
+
+    def rollout(env, keys, acts):
+        return run_from(env, jax.vmap(env.reset)(keys), acts)
 
     def rollout_perturbed(env, keys, acts, eps):
         st = jax.vmap(env.reset)(keys)
         ps = st.pipeline_state
         q = ps.q.at[:, 0].add(eps)  # nudge the root coordinate by eps
         ps2 = jax.vmap(lambda q, qd: env.pipeline_init(q, qd))(q, ps.qd)
-        st = st.replace(pipeline_state=ps2)
-
-        def body(s, a):
-            s = jax.vmap(env.step)(s, a)
-            return s, (s.pipeline_state.q, s.reward)
-        _, (qs, rs) = jax.lax.scan(body, st, acts)
-        return qs, rs
+        return run_from(env, st.replace(pipeline_state=ps2), acts)
 
     def compare(qa, ra, qb, rb):
         d = np.asarray(qb, np.float64) - np.asarray(qa, np.float64)  # [steps, B, nq]

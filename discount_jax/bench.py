@@ -40,8 +40,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from discount_jax import cli
 from discount_jax import config as cfg
 from discount_jax import envs, experiment as exp_mod, results
+from discount_jax.sweep import static_for
 from discount_jax.train import make_trainer
 
 PAPER_ROLLOUT, PAPER_MINIBATCHES, PAPER_EPOCHS = 2048, 32, 10
@@ -122,7 +124,7 @@ def _memory(compiled) -> dict[str, float]:
 
 
 def _hp_batch(runs: int, **options: Any) -> cfg.HParams:
-    return jax.tree.map(lambda x: np.repeat(x[None], runs, 0), cfg.hparams("ppo", **options))
+    return cfg.stack_hparams([cfg.hparams("ppo", **options)] * runs)
 
 
 def _keys(runs: int, seed: int = 0) -> jax.Array:
@@ -411,7 +413,7 @@ def project_paper(rows: list[dict[str, Any]], scale_name: str = "paper") -> dict
         for task in experiment.tasks_at(scale_name):
             measured = task if task in rates else PROXY.get(task)
             measured = measured if measured in rates else next(iter(rates))
-            static = experiment_static(experiment, scale, task)
+            static = static_for(experiment, scale, task)
             for stage, runs in stage_runs(experiment, scale).items():
                 env_batch = runs * (1 + static.n_max)
                 step = _interpolate(rates[measured]["step"], env_batch)
@@ -422,12 +424,6 @@ def project_paper(rows: list[dict[str, Any]], scale_name: str = "paper") -> dict
         total_h += hours
     return {"scale": scale_name, "iterations": iterations, "figures": figures, "total_gpu_hours": total_h,
             "longest_program_hours": longest, "measured_tasks": sorted(rates), "proxies": PROXY}  # fmt: skip
-
-
-def experiment_static(experiment: exp_mod.Experiment, scale: exp_mod.Scale, task: str) -> cfg.StaticConfig:
-    from discount_jax.sweep import static_for
-
-    return static_for(experiment, scale, task)
 
 
 # ------------------------------------------------------------------ report
@@ -533,10 +529,4 @@ def _bench(args) -> int:
     return 0
 
 
-def _register() -> None:
-    from discount_jax import cli
-
-    cli.register("bench", _add_bench, _bench)
-
-
-_register()
+cli.register("bench", _add_bench, _bench)

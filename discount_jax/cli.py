@@ -23,8 +23,7 @@ def _add_train(sub) -> None:
     p.add_argument("--num-minibatches", type=int, default=32)
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--backend", default="mjx")
-    p.add_argument("--mjx-solver", default=None, metavar="IT,LS",
-                   help="opt-in: cap MuJoCo's solver and line-search iterations (changes the physics)")  # fmt: skip
+    add_mjx_solver(p)
     p.add_argument("--gamma-actor", type=float, default=1.0)
     p.add_argument("--gamma-critic", type=float, default=0.99)
     p.add_argument("--gamma", type=float, default=None, help="objective discount (default: gamma-critic)")
@@ -38,6 +37,20 @@ def _add_train(sub) -> None:
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--format", choices=("csv", "parquet"), default="csv")
     p.add_argument("--force", action="store_true", help="write into an existing non-empty directory")
+
+
+def add_mjx_solver(parser: argparse.ArgumentParser) -> None:
+    """The opt-in `--mjx-solver IT,LS` option (train and sweep)."""
+
+    def solver(text: str) -> tuple[int, int]:
+        try:
+            iterations, ls_iterations = (int(v) for v in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected IT,LS (two integers), got {text!r}") from None
+        return iterations, ls_iterations
+
+    parser.add_argument("--mjx-solver", type=solver, default=None, metavar="IT,LS",
+                        help="opt-in: cap MuJoCo's solver and line-search iterations (changes the physics)")  # fmt: skip
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -55,10 +68,7 @@ def _train(args: argparse.Namespace) -> int:
         lr_actor=args.lr_actor, critic_lr_ratio=args.critic_lr_ratio, flip_t0=flip_t0,
     )  # fmt: skip
     if args.mjx_solver is not None:
-        try:
-            options["mjx_solver"] = tuple(int(v) for v in args.mjx_solver.split(","))
-        except ValueError:
-            raise ValueError(f"--mjx-solver must be IT,LS (two integers), got {args.mjx_solver!r}") from None
+        options["mjx_solver"] = args.mjx_solver
     start = time.perf_counter()
     frame = api.run(args.task, algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)
     results.atomic_write_table(out / f"results.{args.format}", frame)

@@ -18,7 +18,6 @@ multiple of the device count with copies of run 0 that are dropped.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import shutil
@@ -32,6 +31,7 @@ import numpy as np
 import pandas as pd
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from discount_jax import cli
 from discount_jax import config as cfg
 from discount_jax import envs, experiment as exp_mod, results
 from discount_jax.train import make_trainer
@@ -397,16 +397,7 @@ def _add_sweep(sub) -> None:
     p.add_argument("--envs-per-run", type=int, default=1, metavar="E",
                    help="opt-in protocol: E envs per run, rollout length / E each (the same transitions per "
                         "iteration, 1/E of the sequential steps); the paper's is 1")  # fmt: skip
-    p.add_argument("--mjx-solver", type=_solver, default=None, metavar="IT,LS",
-                   help="opt-in: cap MuJoCo's solver and line-search iterations (changes the physics)")  # fmt: skip
-
-
-def _solver(text: str) -> tuple[int, int]:
-    try:
-        iterations, ls_iterations = (int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected IT,LS (two integers), got {text!r}") from None
-    return iterations, ls_iterations
+    cli.add_mjx_solver(p)
 
 
 def _sweep(args) -> int:
@@ -428,10 +419,4 @@ def _sweep(args) -> int:
     return 0
 
 
-def _register() -> None:
-    from discount_jax import cli
-
-    cli.register("sweep", _add_sweep, _sweep)
-
-
-_register()
+cli.register("sweep", _add_sweep, _sweep)
