@@ -83,6 +83,7 @@ class Preset:
     compile_workers: int = 1
     brax_tasks: tuple[str, ...] = ("halfcheetah",)  # (f) costs two compiles of big programs per task
     full_program: bool = True  # (d, e): compile the full one-iteration program
+    mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
 
 
 PRESETS = {
@@ -141,13 +142,14 @@ class TaskPrograms:
     sliced per R (each made program compiles a reset; doing it per R tripled the set-up).
     """
 
-    def __init__(self, task: str, backend: str, steps: int, learn: tuple[int, int, int], max_runs: int):
+    def __init__(self, task: str, backend: str, steps: int, learn: tuple[int, int, int], max_runs: int,
+                 mjx_solver: tuple[int, int] | None = None):  # fmt: skip
         rollout_length, minibatches, epochs = learn
         self.steps = steps
-        self.env = envs.make_env(task, backend=backend)
+        self.env = envs.make_env(task, backend=backend, mjx_solver=mjx_solver)
         short = cfg.StaticConfig(task=task, backend=backend, total_steps=steps, rollout_length=steps,
-                                 num_minibatches=1, epochs=1)  # fmt: skip
-        paper = cfg.StaticConfig(task=task, backend=backend, total_steps=rollout_length,
+                                 num_minibatches=1, epochs=1, mjx_solver=mjx_solver)  # fmt: skip
+        paper = cfg.StaticConfig(task=task, backend=backend, total_steps=rollout_length, mjx_solver=mjx_solver,
                                  rollout_length=rollout_length, num_minibatches=minibatches, epochs=epochs)  # fmt: skip
         self.short_trainer, self.trainer = make_trainer(short), make_trainer(paper)
         keys, self.hp = _keys(max_runs), _hp_batch(max_runs)
@@ -200,10 +202,11 @@ def _synthetic_batch(shapes):
     return batch.replace(mask=jnp.ones_like(batch.mask), extra_mask=jnp.ones_like(batch.extra_mask))
 
 
-def ours_at_brax_config(task: str, brax: BraxConfig, backend: str, reps: int) -> dict[str, Any]:
+def ours_at_brax_config(task: str, brax: BraxConfig, backend: str, reps: int,
+                        mjx_solver: tuple[int, int] | None = None) -> dict[str, Any]:  # fmt: skip
     """Our trainer at Brax's configuration: `num_envs` envs, GAE, the same transitions and minibatches."""
     static = cfg.StaticConfig(
-        task=task, backend=backend, num_envs=brax.num_envs, rollout_length=brax.rollout_length,
+        task=task, backend=backend, mjx_solver=mjx_solver, num_envs=brax.num_envs, rollout_length=brax.rollout_length,
         total_steps=brax.steps_per_iteration, num_minibatches=brax.num_minibatches, epochs=brax.updates_per_batch,
     )  # fmt: skip
     trainer = make_trainer(static)
@@ -282,7 +285,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
                 if left() < 0:  # tracing and compiling count against the deadline too
                     log(f"deadline: {task} and the tasks after it not traced")
                     break
-                builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs))
+                builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs), preset.mjx_solver)
                 for runs in preset.runs:
                     progs = builder.programs(runs, (task, runs) in full_at)
                     for name, (lowered, args) in progs.items():
@@ -328,7 +331,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
             report["brax"].append({"task": task, "skipped": "deadline"})
             continue
         entry = {"task": task, **dataclasses.asdict(preset.brax)}
-        entry["ours"] = ours_at_brax_config(task, preset.brax, backend, preset.reps)
+        entry["ours"] = ours_at_brax_config(task, preset.brax, backend, preset.reps, preset.mjx_solver)
         log(f"{task} ours at Brax's configuration: {entry['ours']['steps_per_s']:.0f} steps/s")
         update()
         try:
@@ -429,13 +432,22 @@ def project_paper(rows: list[dict[str, Any]], scale_name: str = "paper") -> dict
 # ------------------------------------------------------------------ report
 
 
+def _solver_note(mjx_solver: Any) -> str:
+    if mjx_solver is None:
+        return ""
+    iterations, ls_iterations = mjx_solver
+    return (f" Opt-in physics: MJX solver {iterations} iterations, {ls_iterations} line-search steps in our"
+            " programs and the raw limit; Brax's own trainer (f) keeps its task defaults.")
+
+
 def render_markdown(report: dict[str, Any]) -> str:
     dev = report["device"]
     v = report["versions"]
     lines = [
         f"Device: {dev['device_kind']} ({dev['platform']}), {report['date']}; jax {v.get('jax')}, "
         f"brax {v.get('brax')}, mujoco {v.get('mujoco')}, mujoco-mjx {v.get('mujoco-mjx')}; "
-        f"T = {report['preset']['steps']} steps per stepping program, median of {report['preset']['reps']}.",
+        f"T = {report['preset']['steps']} steps per stepping program, median of {report['preset']['reps']}."
+        + _solver_note(report["preset"].get("mjx_solver")),
         "",
         "| task | R | (a) raw MJX ms/step | raw steps/s | our env ms/step | (c) rollout ms/step | (c) learn ms/iter "
         "| (b) trainer steps/s | (b)/(a) |",
@@ -486,6 +498,7 @@ def _add_bench(sub) -> None:
     p.add_argument("--backend", default="mjx")
     p.add_argument("--deadline", type=float, default=1e9, help="stop timing after this many seconds")
     p.add_argument("--force", action="store_true")
+    cli.add_mjx_solver(p)
 
 
 def preset_from_args(args) -> Preset:
@@ -509,6 +522,10 @@ def preset_from_args(args) -> Preset:
         changes["brax"] = None
     if args.no_full_program:
         changes["full_program"] = False
+    if getattr(args, "mjx_solver", None) is not None:
+        for task in changes.get("tasks", preset.tasks):
+            envs.check_mjx_solver(task, args.backend, args.mjx_solver)
+        changes["mjx_solver"] = tuple(args.mjx_solver)
     return dataclasses.replace(preset, **changes)
 
 

@@ -40,7 +40,7 @@ def _add_train(sub) -> None:
 
 
 def add_mjx_solver(parser: argparse.ArgumentParser) -> None:
-    """The opt-in `--mjx-solver IT,LS` option (train and sweep)."""
+    """The opt-in `--mjx-solver IT,LS` option (train, sweep and bench)."""
 
     def solver(text: str) -> tuple[int, int]:
         try:
