@@ -29,6 +29,7 @@ from __future__ import annotations
 import concurrent.futures as futures
 import dataclasses
 import datetime
+import gzip
 import threading
 import time
 from pathlib import Path
@@ -259,8 +260,11 @@ def brax_ppo(task: str, brax: BraxConfig, backend: str) -> dict[str, Any]:
 
 
 def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, log=print,
-              on_update: Callable[[dict], None] | None = None) -> dict[str, Any]:  # fmt: skip
-    """Measures everything in `preset`; returns the report (also passed to `on_update` as it grows)."""
+              on_update: Callable[[dict], None] | None = None, hlo_dir: Path | None = None) -> dict[str, Any]:  # fmt: skip
+    """Measures everything in `preset`; returns the report (also passed to `on_update` as it grows).
+
+    `hlo_dir`: write each stepping program's optimised HLO there (gzip), to count its kernels offline.
+    """
     start = time.perf_counter()
     report: dict[str, Any] = {
         "date": datetime.date.today().isoformat(), "device": results.device_description(),
@@ -310,6 +314,9 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
     timings: dict[tuple[str, int], dict[str, Any]] = {}
     for task, runs, name, args, future in jobs:
         program, compile_s = future.result()
+        if hlo_dir is not None and name in ("raw", "env", "rollout"):
+            text = program.as_text().encode()
+            results.atomic_write_bytes(hlo_dir / f"{task}_R{runs}_{name}.hlo.txt.gz", gzip.compress(text))
         row = timings.setdefault((task, runs), {"task": task, "runs": runs})
         row[f"{name}_compile_s"] = compile_s
         if name == "iteration":  # (d, e): compiled, not run (its rollout is 2048 sequential steps)
@@ -498,6 +505,7 @@ def _add_bench(sub) -> None:
     p.add_argument("--backend", default="mjx")
     p.add_argument("--deadline", type=float, default=1e9, help="stop timing after this many seconds")
     p.add_argument("--force", action="store_true")
+    p.add_argument("--dump-hlo", action="store_true", help="write the stepping programs' optimised HLO to OUT/hlo")
     cli.add_mjx_solver(p)
 
 
@@ -539,8 +547,12 @@ def _bench(args) -> int:
         results.atomic_write_json(out / "bench.json", report)
         results.atomic_write_bytes(out / "bench.md", render_markdown(report).encode())
 
+    hlo_dir = None
+    if args.dump_hlo:
+        hlo_dir = out / "hlo"
+        hlo_dir.mkdir(exist_ok=True)
     report = run_bench(preset, backend=args.backend, deadline_s=args.deadline, log=lambda m: print(m, flush=True),
-                       on_update=write)  # fmt: skip
+                       on_update=write, hlo_dir=hlo_dir)  # fmt: skip
     write(report)
     print(render_markdown(report))
     return 0
