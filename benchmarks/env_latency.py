@@ -131,6 +131,22 @@ def make_plan(quick: bool, plan_name: str = 'gpu'):
             ],
             'multiproc': [{'flags': 'default', 'program': P(hc, 1050), 'nproc': 4}],
         }
+    if plan_name == 'gpu-next':  # after gpu-core: do command buffers help at all, and the per-task table
+        hc = 'halfcheetah'
+        return {
+            'T': 32,
+            'groups': [
+                {'name': 'default', 'flags': 'default', 'micro': False, 'programs': [
+                    P(hc, 1050, 'it1_ls4'), P('ant', 1050), P('humanoid', 1050), P('ant', 1),
+                    P('humanoid', 1), P('ant', 150), P('humanoid', 150), P(hc, 150),
+                    P(hc, 1050, 'it4_ls3'), P(hc, 1050, 'it4_ls2')]},
+                {'name': 'cmdbuf_off', 'flags': 'cmdbuf_off', 'micro': False, 'programs': [
+                    P(hc, 1050, 'it1_ls4'), P('ant', 1050), P('humanoid', 1050)]},
+                {'name': 'cmdbuf_while_unroll', 'flags': 'cmdbuf_while_unroll', 'micro': False,
+                 'programs': [P(hc, 1050, 'it1_ls4'), P('ant', 1050), P('humanoid', 1050)]},
+            ],
+            'multiproc': [],
+        }
     if quick:
         core = [P('halfcheetah', 4), P('halfcheetah', 1), P('halfcheetah', 4, 'it1_ls4')]
         return {
@@ -1070,7 +1086,7 @@ def main():
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--out', default=os.environ.get('OUT', 'benchmarks/results/env_latency'))
     ap.add_argument('--quick', action='store_true', help='tiny sizes (CPU debugging)')
-    ap.add_argument('--plan', default='gpu', choices=['gpu', 'gpu-core', 'cpu'],
+    ap.add_argument('--plan', default='gpu', choices=['gpu', 'gpu-core', 'gpu-next', 'cpu'],
                     help='gpu: the full lever matrix; cpu: batch 1/150, default flags only')
     ap.add_argument('--T', type=int, default=0, help='scan length in env steps')
     ap.add_argument('--deadline', type=float, default=480,
