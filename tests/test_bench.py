@@ -1,5 +1,6 @@
 """Issue 6: the benchmark's measurements at a tiny size on the probe task, and its paper projection by hand."""
 
+import gzip
 import json
 
 import numpy as np
@@ -57,10 +58,17 @@ def test_bench_command_refuses_bad_input_and_writes_its_report(tmp_path, monkeyp
     assert cli.main(["bench", "--out", str(tmp_path / "x"), "--tasks", "nope"]) == 2
     assert cli.main(["bench", "--out", str(tmp_path / "x"), "--runs", "0"]) == 2
     monkeypatch.setitem(bench.PRESETS, "cpu", TINY)
+    # The solver cap is MuJoCo's: refused for the probe before anything compiles.
+    assert cli.main(["bench", "--out", str(tmp_path / "x"), "--preset", "cpu", "--mjx-solver", "4,4"]) == 2
+    assert not (tmp_path / "x").exists()
     out = tmp_path / "bench"
-    assert cli.main(["bench", "--out", str(out), "--preset", "cpu", "--runs", "2", "--steps", "2"]) == 0
+    assert cli.main(["bench", "--out", str(out), "--preset", "cpu", "--runs", "2", "--steps", "2", "--dump-hlo"]) == 0
     written = json.loads((out / "bench.json").read_text())
     assert [r["runs"] for r in written["rows"]] == [2] and (out / "bench.md").read_text().startswith("Device:")
+    dumps = sorted(p.name for p in (out / "hlo").iterdir())
+    assert dumps == [f"probe_R2_{name}.hlo.txt.gz" for name in ("env", "raw", "rollout")]
+    with gzip.open(out / "hlo" / "probe_R2_env.hlo.txt.gz", "rt") as f:
+        assert "HloModule" in f.read()
     assert cli.main(["bench", "--out", str(out), "--preset", "cpu"]) == 2  # never over old results
 
 
