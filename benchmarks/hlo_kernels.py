@@ -26,32 +26,37 @@ import env_latency as el  # noqa: E402 - the HLO parser lives there
 
 _OP_NAME = re.compile(r'op_name="([^"]*)"')
 # Name-stack parts that say nothing about where the work comes from.
-_NOISE = re.compile(r"^(jit\(.*\)|vmap\(.*\)|while|body|closed_call|cond|branch_\d+_fun|pjit)$")
+_NOISE = re.compile(r"^(jit\(.*\)|vmap\(.*\)|while|body|closed_call|eval_jaxpr|cond|branch_\d+_fun|pjit)$")
 
 
-def _where(rest: str, depth: int) -> str:
-    """The first `depth` informative parts of the instruction's JAX name stack."""
+def _where(op: str, rest: str, depth: int) -> str:
+    """The first `depth` informative parts of the instruction's JAX name stack (else its HLO op)."""
     m = _OP_NAME.search(rest)
     if not m:
-        return "(no name)"
+        return f"(unnamed {op})"
     parts = [p for p in m.group(1).split("/") if not _NOISE.match(p)]
     return "/".join(parts[:depth]) or "(top level)"
 
 
-def attribute(text: str, steps: int, trip: int = 1, depth: int = 2) -> tuple[collections.Counter, int]:
-    """Kernels per env step by name-stack prefix, and their total."""
+def attribute(text: str, steps: int, trip: int = 1, depth: int = 2, by: str = "name") -> tuple[collections.Counter, int]:
+    """Kernels per env step by name-stack prefix (`by="name"`) or by loop nest (`by="loop"`), and their total.
+
+    A loop nest reads like `while[5]/while[dyn]/while[50]`: the trip counts of the loops around
+    the kernels inside the env step (`dyn`: unknown, counted at `trip`).
+    """
     comps, entry = el.parse_hlo(text)
     counts: collections.Counter = collections.Counter()
 
-    def walk(name: str, weight: float) -> None:
+    def walk(name: str, weight: float, nest: str = "") -> None:
         for op, rest in comps.get(name, []):
             if op in el._NO_KERNEL:
                 continue
             if op == "while":
                 m = re.search(r'"known_trip_count":\{"n":"(\d+)"\}', rest)
                 n = int(m.group(1)) if m else trip
-                walk(el._attr(rest, "body"), weight * n)
-                walk(el._attr(rest, "condition"), weight * (n if m else n + 1))
+                label = f"while[{n if m else 'dyn'}]"
+                walk(el._attr(rest, "body"), weight * n, f"{nest}/{label}")
+                walk(el._attr(rest, "condition"), weight * (n if m else n + 1), f"{nest}/{label} condition")
                 continue
             if op == "conditional":
                 if "branch_computations" in rest:
@@ -60,14 +65,15 @@ def attribute(text: str, steps: int, trip: int = 1, depth: int = 2) -> tuple[col
                     names = [x for x in (el._attr(rest, "true_computation"), el._attr(rest, "false_computation")) if x]
                 sizes = {b: len(comps.get(b, [])) for b in names}
                 if sizes:
-                    walk(max(sizes, key=sizes.get), weight)
+                    walk(max(sizes, key=sizes.get), weight, f"{nest}/conditional")
                 continue
             if op in ("call", "async-start"):
                 target = el._attr(rest, "to_apply") or el._attr(rest, "calls")
                 if target in comps:
-                    walk(target, weight)
+                    walk(target, weight, nest)
                     continue
-            counts[_where(rest, depth)] += weight
+            key = _where(op, rest, depth) if by == "name" else (nest.lstrip("/") or "(step body)") + f" {op}"
+            counts[key] += weight
 
     # The outer scan: a T-trip `while` reached from ENTRY through calls, not through loop bodies.
     body, todo, seen = None, [entry], set()
@@ -101,9 +107,10 @@ def main() -> None:
     ap.add_argument("--trip", type=int, default=1, help="iterations of loops of unknown trip count")
     ap.add_argument("--top", type=int, default=20)
     ap.add_argument("--depth", type=int, default=2, help="name-stack parts to group by")
+    ap.add_argument("--by", choices=("name", "loop"), default="name", help="group by name stack or loop nest")
     args = ap.parse_args()
     for path in args.dumps:
-        counts, total = attribute(_read(path), args.steps, args.trip, args.depth)
+        counts, total = attribute(_read(path), args.steps, args.trip, args.depth, args.by)
         print(f"\n{os.path.basename(path)}: {total} kernels per env step")
         for where, n in counts.most_common(args.top):
             print(f"  {n:8.0f}  {where}")

@@ -333,6 +333,13 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
         if {"raw_s", "env_s", "rollout_s", "learn_s"} <= set(row) and row not in report["rows"]:
             report["rows"].append(_derive(row, preset))
             update()
+    # Say what the deadline left untimed rather than print an empty table.
+    report["not_timed"] = [
+        {"task": row["task"], "runs": row["runs"], "programs": sorted(k[: -len("_skipped")] for k in row
+                                                                      if k.endswith("_skipped"))}
+        for row in timings.values() if any(k.endswith("_skipped") for k in row)
+    ]  # fmt: skip
+    update()
     for task in preset.brax_tasks if preset.brax else ():
         if left() < 60:
             report["brax"].append({"task": task, "skipped": "deadline"})
@@ -466,6 +473,8 @@ def render_markdown(report: dict[str, Any]) -> str:
             f"{r['env_ms_per_step']:.2f} | {r['rollout_ms_per_step']:.2f} | {r['learn_ms']:.1f} | "
             f"{r['trainer_steps_per_s']:,.0f} | {r['trainer_over_raw']:.2f} |"
         )
+    for skipped in report.get("not_timed", []):
+        lines.append(f"\nNot timed (deadline): {skipped['task']} R = {skipped['runs']}: {', '.join(skipped['programs'])}")
     if report["compile"]:
         lines += ["", "| full iteration program | R | (d) compile s | (e) program memory GiB |", "|---|---|---|---|"]
         for c in report["compile"]:

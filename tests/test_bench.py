@@ -1,5 +1,6 @@
 """Issue 6: the benchmark's measurements at a tiny size on the probe task, and its paper projection by hand."""
 
+import dataclasses
 import gzip
 import json
 
@@ -72,8 +73,21 @@ def test_bench_command_refuses_bad_input_and_writes_its_report(tmp_path, monkeyp
     assert cli.main(["bench", "--out", str(out), "--preset", "cpu"]) == 2  # never over old results
 
 
-def test_the_deadline_covers_tracing_and_one_run_count_gives_no_projection():
+def test_the_deadline_covers_tracing_and_one_run_count_gives_no_projection(monkeypatch):
     late = bench.run_bench(TINY, deadline_s=-1.0, log=lambda message: None)
     assert late["rows"] == [] and late["compile"] == [] and late["projection"] == {}
+    # Past the deadline after compiling: every program is reported as not timed.
+    now = [0.0]  # the clock stands still while tracing and compiling, then jumps past the deadline
+
+    def log(message: str) -> None:
+        if message.startswith("compiled"):
+            now[0] = 5.0
+
+    monkeypatch.setattr(bench.time, "perf_counter", lambda: now[0])
+    cut = bench.run_bench(dataclasses.replace(TINY, runs=(2,), full_program=False), deadline_s=1.0, log=log)
+    assert cut["rows"] == [] and cut["not_timed"] == [
+        {"task": "probe", "runs": 2, "programs": ["env", "learn", "raw", "rollout"]}
+    ]
+    assert "Not timed (deadline): probe R = 2: env, learn, raw, rollout" in bench.render_markdown(cut)
     rows = [dict(task="halfcheetah", runs=150, rollout_ms_per_step=10.0, learn_s=0.0)]
     assert bench.project_paper(rows) == {}  # no slope from one R: refuse rather than price 1080 runs as 150

@@ -1,0 +1,106 @@
+#!/usr/bin/env python3
+"""How many iterations MJX's line search really needs, per env and over a batch (issue 7).
+
+  python benchmarks/linesearch_iters.py --task halfcheetah [--envs 64] [--steps 100] [--out DIR]
+
+MJX (mujoco-mjx 3.17) runs its line search as `_while_loop_scan`: a `scan` of `ls_iterations`
+steps whose body is `cond(not done, iterate, no-op)`. Under `vmap` that `cond` becomes a
+`select`, so a batched step always pays for all `ls_iterations` iterations (50 for
+halfcheetah, walker2d, hopper). This script swaps in a `while_loop` with the same result (body
+while not done, at most `ls_iterations` times; checked bit for bit against the scan here) and
+records the trip count of every line search of every env, random actions from Brax's reset
+states. A batched early-exit loop would run the maximum over the batch, which the script
+estimates by resampling for several batch sizes. Runs on any device; prints and writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+
+def early_exit(record: list):
+    """`_while_loop_scan(cond, body, init, max_iter)` as a `while_loop`, recording its trip count."""
+
+    def loop(cond_fun, body_fun, init_val, max_iter):
+        def cond(carry):
+            val, i = carry
+            return (i < max_iter) & cond_fun(val)
+
+        def body(carry):
+            val, i = carry
+            return body_fun(val), i + 1
+
+        val, trips = lax.while_loop(cond, body, (init_val, jnp.zeros((), jnp.int32)))
+        if record is not None:
+            jax.debug.callback(lambda x: record.append(np.asarray(x).reshape(-1)), trips)
+        return val
+
+    return loop
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", default="halfcheetah")
+    ap.add_argument("--envs", type=int, default=64)
+    ap.add_argument("--steps", type=int, default=100, help="env steps (each n_frames physics steps)")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+
+    from brax import envs as brax_envs
+    from mujoco.mjx._src import solver
+
+    env = brax_envs.get_environment(args.task, backend="mjx")
+    keys = jax.random.split(jax.random.PRNGKey(0), args.envs)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (args.steps, args.envs, env.action_size), minval=-1.0,
+                                 maxval=1.0)  # fmt: skip
+
+    def program():
+        # A new function each time: jit's trace cache would otherwise reuse the first trace.
+        def run(state, acts):
+            return lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), s.pipeline_state.q), state, acts)[1]
+
+        return jax.jit(run)
+
+    record: list = []
+    original = solver._while_loop_scan
+    with jax.numpy_rank_promotion("allow"):
+        start = jax.jit(jax.vmap(env.reset))(keys)
+        q_scan = program()(start, actions)
+        solver._while_loop_scan = early_exit(None)
+        try:
+            q_early = program()(start, actions)
+            solver._while_loop_scan = early_exit(record)
+            jax.block_until_ready(program()(start, actions))
+        finally:
+            solver._while_loop_scan = original
+    trips = np.concatenate(record)
+    rng = np.random.default_rng(0)
+    batch_max = {n: float(np.mean([trips[rng.integers(0, trips.size, n)].max() for _ in range(2000)]))
+                 for n in (1, 16, 150, 1050)}  # fmt: skip
+    result = {
+        "task": args.task, "envs": args.envs, "steps": args.steps, "device": jax.devices()[0].device_kind,
+        "date": datetime.date.today().isoformat(), "jax": jax.__version__,
+        "ls_iterations_cap": int(env.sys.opt.ls_iterations), "solver_iterations_cap": int(env.sys.opt.iterations),
+        "identical_to_scan": bool(jnp.all(q_scan == q_early)), "line_searches": int(trips.size),
+        "mean": float(trips.mean()), "median": float(np.median(trips)),
+        "p90": float(np.percentile(trips, 90)), "p99": float(np.percentile(trips, 99)), "max": int(trips.max()),
+        "survival": {k: float((trips > k).mean()) for k in (1, 2, 4, 8, 16, 25, 40)},
+        "expected_batch_max": batch_max,
+    }  # fmt: skip
+    print(json.dumps(result, indent=1))
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, f"linesearch_{args.task}.json"), "w") as f:
+            json.dump(result, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
