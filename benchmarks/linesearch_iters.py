@@ -10,7 +10,9 @@ halfcheetah, walker2d, hopper). This script swaps in a `while_loop` with the sam
 while not done, at most `ls_iterations` times; checked bit for bit against the scan here) and
 records the trip count of every line search of every env, random actions from Brax's reset
 states. A batched early-exit loop would run the maximum over the batch, which the script
-estimates by resampling for several batch sizes. Runs on any device; prints and writes JSON.
+estimates by resampling for several batch sizes. With `--chunk K` it also times MJX's loop against
+`discount_jax.linesearch`'s chunked one (same process, alternating calls, median of 5). Runs on any
+device; prints and writes JSON.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import argparse
 import datetime
 import json
 import os
+import time
 
 import jax
 import jax.numpy as jnp
@@ -52,6 +55,7 @@ def main() -> None:
     ap.add_argument("--envs", type=int, default=64)
     ap.add_argument("--steps", type=int, default=100, help="env steps (each n_frames physics steps)")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--chunk", type=int, default=0, help="also time MJX's loop against chunks of this size")
     args = ap.parse_args()
 
     from brax import envs as brax_envs
@@ -82,6 +86,23 @@ def main() -> None:
         finally:
             solver._while_loop_scan = original
     trips = np.concatenate(record)
+    timing = {}
+    if args.chunk:  # same process, alternating calls: MJX's loop against the chunked one
+        from discount_jax.linesearch import chunked_linesearch
+
+        with jax.numpy_rank_promotion("allow"):
+            mjx_loop = program().lower(start, actions).compile()
+            with chunked_linesearch(args.chunk):
+                chunked = program().lower(start, actions).compile()
+            assert bool(jnp.all(mjx_loop(start, actions) == chunked(start, actions))), "chunked loop differs"
+            times = {"mjx_loop": [], f"chunked_{args.chunk}": []}
+            for _ in range(5):
+                for name, fn in zip(times, (mjx_loop, chunked)):
+                    jax.block_until_ready(fn(start, actions))
+                    t0 = time.perf_counter()
+                    jax.block_until_ready(fn(start, actions))
+                    times[name].append((time.perf_counter() - t0) / args.steps * 1e3)
+        timing = {f"{name}_ms_per_env_step_median": float(np.median(v)) for name, v in times.items()}
     rng = np.random.default_rng(0)
     batch_max = {n: float(np.mean([trips[rng.integers(0, trips.size, n)].max() for _ in range(2000)]))
                  for n in (1, 16, 150, 1050)}  # fmt: skip
@@ -93,7 +114,7 @@ def main() -> None:
         "mean": float(trips.mean()), "median": float(np.median(trips)),
         "p90": float(np.percentile(trips, 90)), "p99": float(np.percentile(trips, 99)), "max": int(trips.max()),
         "survival": {k: float((trips > k).mean()) for k in (1, 2, 4, 8, 16, 25, 40)},
-        "expected_batch_max": batch_max,
+        "expected_batch_max": batch_max, **timing,
     }  # fmt: skip
     print(json.dumps(result, indent=1))
     if args.out:

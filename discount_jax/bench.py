@@ -85,6 +85,7 @@ class Preset:
     brax_tasks: tuple[str, ...] = ("halfcheetah",)  # (f) costs two compiles of big programs per task
     full_program: bool = True  # (d, e): compile the full one-iteration program
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
+    mjx_linesearch_chunk: int | None = None  # opt-in, same physics (envs.make_env); None: MJX's loop
 
 
 PRESETS = {
@@ -144,13 +145,14 @@ class TaskPrograms:
     """
 
     def __init__(self, task: str, backend: str, steps: int, learn: tuple[int, int, int], max_runs: int,
-                 mjx_solver: tuple[int, int] | None = None):  # fmt: skip
+                 mjx_solver: tuple[int, int] | None = None, mjx_linesearch_chunk: int | None = None):  # fmt: skip
         rollout_length, minibatches, epochs = learn
         self.steps = steps
-        self.env = envs.make_env(task, backend=backend, mjx_solver=mjx_solver)
+        options = dict(mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk)
+        self.env = envs.make_env(task, backend=backend, **options)
         short = cfg.StaticConfig(task=task, backend=backend, total_steps=steps, rollout_length=steps,
-                                 num_minibatches=1, epochs=1, mjx_solver=mjx_solver)  # fmt: skip
-        paper = cfg.StaticConfig(task=task, backend=backend, total_steps=rollout_length, mjx_solver=mjx_solver,
+                                 num_minibatches=1, epochs=1, **options)  # fmt: skip
+        paper = cfg.StaticConfig(task=task, backend=backend, total_steps=rollout_length, **options,
                                  rollout_length=rollout_length, num_minibatches=minibatches, epochs=epochs)  # fmt: skip
         self.short_trainer, self.trainer = make_trainer(short), make_trainer(paper)
         keys, self.hp = _keys(max_runs), _hp_batch(max_runs)
@@ -204,10 +206,11 @@ def _synthetic_batch(shapes):
 
 
 def ours_at_brax_config(task: str, brax: BraxConfig, backend: str, reps: int,
-                        mjx_solver: tuple[int, int] | None = None) -> dict[str, Any]:  # fmt: skip
+                        mjx_solver: tuple[int, int] | None = None,
+                        mjx_linesearch_chunk: int | None = None) -> dict[str, Any]:  # fmt: skip
     """Our trainer at Brax's configuration: `num_envs` envs, GAE, the same transitions and minibatches."""
     static = cfg.StaticConfig(
-        task=task, backend=backend, mjx_solver=mjx_solver, num_envs=brax.num_envs, rollout_length=brax.rollout_length,
+        task=task, backend=backend, mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, num_envs=brax.num_envs, rollout_length=brax.rollout_length,
         total_steps=brax.steps_per_iteration, num_minibatches=brax.num_minibatches, epochs=brax.updates_per_batch,
     )  # fmt: skip
     trainer = make_trainer(static)
@@ -289,7 +292,8 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
                 if left() < 0:  # tracing and compiling count against the deadline too
                     log(f"deadline: {task} and the tasks after it not traced")
                     break
-                builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs), preset.mjx_solver)
+                builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs), preset.mjx_solver,
+                                       preset.mjx_linesearch_chunk)  # fmt: skip
                 for runs in preset.runs:
                     progs = builder.programs(runs, (task, runs) in full_at)
                     for name, (lowered, args) in progs.items():
@@ -345,7 +349,8 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
             report["brax"].append({"task": task, "skipped": "deadline"})
             continue
         entry = {"task": task, **dataclasses.asdict(preset.brax)}
-        entry["ours"] = ours_at_brax_config(task, preset.brax, backend, preset.reps, preset.mjx_solver)
+        entry["ours"] = ours_at_brax_config(task, preset.brax, backend, preset.reps, preset.mjx_solver,
+                                            preset.mjx_linesearch_chunk)  # fmt: skip
         log(f"{task} ours at Brax's configuration: {entry['ours']['steps_per_s']:.0f} steps/s")
         update()
         try:
@@ -454,6 +459,13 @@ def _solver_note(mjx_solver: Any) -> str:
             " programs and the raw limit; Brax's own trainer (f) keeps its task defaults.")
 
 
+def _linesearch_note(chunk: Any) -> str:
+    if chunk is None:
+        return ""
+    return (f" MJX's line search in chunks of {chunk} that stop when the whole batch is done (same values) in our"
+            " programs and the raw limit.")
+
+
 def render_markdown(report: dict[str, Any]) -> str:
     dev = report["device"]
     v = report["versions"]
@@ -461,7 +473,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         f"Device: {dev['device_kind']} ({dev['platform']}), {report['date']}; jax {v.get('jax')}, "
         f"brax {v.get('brax')}, mujoco {v.get('mujoco')}, mujoco-mjx {v.get('mujoco-mjx')}; "
         f"T = {report['preset']['steps']} steps per stepping program, median of {report['preset']['reps']}."
-        + _solver_note(report["preset"].get("mjx_solver")),
+        + _solver_note(report["preset"].get("mjx_solver"))
+        + _linesearch_note(report["preset"].get("mjx_linesearch_chunk")),
         "",
         "| task | R | (a) raw MJX ms/step | raw steps/s | our env ms/step | (c) rollout ms/step | (c) learn ms/iter "
         "| (b) trainer steps/s | (b)/(a) |",
@@ -516,6 +529,7 @@ def _add_bench(sub) -> None:
     p.add_argument("--force", action="store_true")
     p.add_argument("--dump-hlo", action="store_true", help="write the stepping programs' optimised HLO to OUT/hlo")
     cli.add_mjx_solver(p)
+    cli.add_mjx_linesearch_chunk(p)
 
 
 def preset_from_args(args) -> Preset:
@@ -543,6 +557,10 @@ def preset_from_args(args) -> Preset:
         for task in changes.get("tasks", preset.tasks):
             envs.check_mjx_solver(task, args.backend, args.mjx_solver)
         changes["mjx_solver"] = tuple(args.mjx_solver)
+    if getattr(args, "mjx_linesearch_chunk", None) is not None:
+        for task in changes.get("tasks", preset.tasks):
+            envs.check_mjx_linesearch_chunk(task, args.backend, args.mjx_linesearch_chunk)
+        changes["mjx_linesearch_chunk"] = args.mjx_linesearch_chunk
     return dataclasses.replace(preset, **changes)
 
 

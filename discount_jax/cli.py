@@ -24,6 +24,7 @@ def _add_train(sub) -> None:
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--backend", default="mjx")
     add_mjx_solver(p)
+    add_mjx_linesearch_chunk(p)
     p.add_argument("--gamma-actor", type=float, default=1.0)
     p.add_argument("--gamma-critic", type=float, default=0.99)
     p.add_argument("--gamma", type=float, default=None, help="objective discount (default: gamma-critic)")
@@ -53,6 +54,13 @@ def add_mjx_solver(parser: argparse.ArgumentParser) -> None:
                         help="opt-in: cap MuJoCo's solver and line-search iterations (changes the physics)")  # fmt: skip
 
 
+def add_mjx_linesearch_chunk(parser: argparse.ArgumentParser) -> None:
+    """The opt-in `--mjx-linesearch-chunk K` option (train, sweep and bench): same physics, fewer idle steps."""
+    parser.add_argument("--mjx-linesearch-chunk", type=int, default=None, metavar="K",
+                        help="opt-in: MJX's line search in chunks of K that stop once the whole batch is done "
+                             "(same values)")  # fmt: skip
+
+
 def _train(args: argparse.Namespace) -> int:
     from discount_jax import api, results
 
@@ -69,6 +77,8 @@ def _train(args: argparse.Namespace) -> int:
     )  # fmt: skip
     if args.mjx_solver is not None:
         options["mjx_solver"] = args.mjx_solver
+    if args.mjx_linesearch_chunk is not None:
+        options["mjx_linesearch_chunk"] = args.mjx_linesearch_chunk
     start = time.perf_counter()
     frame = api.run(args.task, algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)
     results.atomic_write_table(out / f"results.{args.format}", frame)

@@ -50,6 +50,7 @@ class StaticConfig:
     metric_window: int = 10
     task_kwargs: tuple[tuple[str, Any], ...] = ()
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change, see envs.make_env
+    mjx_linesearch_chunk: int | None = None  # opt-in, same physics, see envs.make_env
 
     def __post_init__(self) -> None:
         if self.task not in envs.TASKS:
@@ -76,6 +77,8 @@ class StaticConfig:
             envs.check_mjx_solver(self.task, self.backend, self.mjx_solver)
             if not isinstance(self.mjx_solver, tuple):  # the config is a cache key: keep it hashable
                 object.__setattr__(self, "mjx_solver", tuple(self.mjx_solver))
+        if self.mjx_linesearch_chunk is not None:
+            envs.check_mjx_linesearch_chunk(self.task, self.backend, self.mjx_linesearch_chunk)
         if not self.hidden_sizes or any(not isinstance(h, int) or h < 1 for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be a non-empty tuple of positive integers, got {self.hidden_sizes!r}")
 
@@ -95,7 +98,7 @@ class StaticConfig:
     def make_env(self) -> envs.Env:
         return envs.make_env(
             self.task, backend=self.backend, time_limit=self.time_limit, mjx_solver=self.mjx_solver,
-            **dict(self.task_kwargs),
+            mjx_linesearch_chunk=self.mjx_linesearch_chunk, **dict(self.task_kwargs),
         )  # fmt: skip
 
 

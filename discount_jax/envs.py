@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from discount_jax import resets
+from discount_jax import linesearch, resets
 
 TIME_FEATURE_SCALE = 1000.0
 DEFAULT_TIME_LIMIT = 1000
@@ -119,10 +119,13 @@ class BraxTask:
     with it allowed even where the caller (our tests) raises on it.
     """
 
-    def __init__(self, name: str, backend: str, mjx_solver: tuple[int, int] | None = None, **kwargs: Any):
+    def __init__(self, name: str, backend: str, mjx_solver: tuple[int, int] | None = None,
+                 mjx_linesearch_chunk: int | None = None, **kwargs: Any):  # fmt: skip
         from brax import envs as brax_envs
 
         self.name = name
+        # Same values, fewer idle iterations under vmap (linesearch.py); applied while tracing.
+        self.linesearch = lambda: linesearch.chunked_linesearch(mjx_linesearch_chunk)  # noqa: E731
         self.brax_env = brax_envs.get_environment(name, backend=backend, **kwargs)
         if mjx_solver is not None:
             # Opt-in, changes the physics (BENCHMARKS.md gives its fidelity): MuJoCo's solver and
@@ -137,11 +140,11 @@ class BraxTask:
         self.action_size = int(self.brax_env.action_size)
 
     def reset(self, key: jax.Array) -> Any:
-        with jax.numpy_rank_promotion("allow"):
+        with jax.numpy_rank_promotion("allow"), self.linesearch():
             return self.brax_env.reset(key)
 
     def step(self, sim: Any, action: jax.Array):
-        with jax.numpy_rank_promotion("allow"):
+        with jax.numpy_rank_promotion("allow"), self.linesearch():
             nxt = self.brax_env.step(sim, action)
         # Brax reports done for natural terminations only (we apply no Brax wrappers).
         return nxt, nxt.obs, nxt.reward, nxt.done
@@ -295,6 +298,15 @@ def check_mjx_solver(task: str, backend: str, mjx_solver: Any) -> None:
         raise ValueError(f"mjx_solver must be (iterations, ls_iterations), integers >= 1, got {mjx_solver!r}")
 
 
+def check_mjx_linesearch_chunk(task: str, backend: str, chunk: Any) -> None:
+    """`chunk` must be an integer >= 1, for a MuJoCo task on mjx."""
+    if backend != "mjx" or task not in MUJOCO_TASKS:
+        raise ValueError(
+            f"mjx_linesearch_chunk applies to the MuJoCo tasks on the mjx backend, got {task!r} on {backend!r}"
+        )
+    linesearch.check_chunk(chunk)
+
+
 def make_env(
     task: str,
     *,
@@ -302,6 +314,7 @@ def make_env(
     flip_t0: int | None = None,
     time_limit: int = DEFAULT_TIME_LIMIT,
     mjx_solver: tuple[int, int] | None = None,
+    mjx_linesearch_chunk: int | None = None,
     **task_kwargs: Any,
 ) -> Env:
     """The wrapped environment for `task` (SPEC §1).
@@ -313,7 +326,10 @@ def make_env(
     with a traced per-run value.  `mjx_solver=(iterations, ls_iterations)`
     caps MuJoCo's solver (opt-in: it changes the physics; `(4, 4)` kept
     halfcheetah within its chaos baseline at 4.1x the speed on an H100,
-    2026-12-13, BENCHMARKS.md).
+    2026-12-13, BENCHMARKS.md).  `mjx_linesearch_chunk=K` runs MJX's line
+    search in chunks of K that stop once every env in the batch is done:
+    the same values (tested bit for bit), fewer idle iterations under vmap
+    (opt-in until it is timed on the GPU; see `linesearch`).
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")
@@ -325,6 +341,9 @@ def make_env(
     if mjx_solver is not None:
         check_mjx_solver(task, backend, mjx_solver)
         task_kwargs["mjx_solver"] = tuple(mjx_solver)
+    if mjx_linesearch_chunk is not None:
+        check_mjx_linesearch_chunk(task, backend, mjx_linesearch_chunk)
+        task_kwargs["mjx_linesearch_chunk"] = mjx_linesearch_chunk
     if task == "probe":
         raw = ProbeTask(**task_kwargs)
     else:

@@ -62,11 +62,13 @@ class Scale:
     chunk_iterations: int = 10
     checkpoint_every: int = 1  # chunks
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
+    mjx_linesearch_chunk: int | None = None  # opt-in, same physics (envs.make_env); None: MJX's loop
 
     def static_options(self) -> dict[str, Any]:
         return dict(
             total_steps=self.total_steps, rollout_length=self.rollout_length, num_minibatches=self.num_minibatches,
             epochs=self.epochs, num_envs=self.num_envs, mjx_solver=self.mjx_solver,
+            mjx_linesearch_chunk=self.mjx_linesearch_chunk,
         )  # fmt: skip
 
 
@@ -85,7 +87,8 @@ SCALES = {
     # of the 2048-step rollout; we run the 977 whole iterations that reach it (2,000,896 steps).
     "paper": Scale(total_steps=PAPER_STEPS, seeds=30, search_seeds=3, lr_grid=PAPER_LR_GRID, chunk_iterations=25),
 }
-def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, int] | None = None) -> Scale:
+def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, int] | None = None,
+                 mjx_linesearch_chunk: int | None = None) -> Scale:  # fmt: skip
     """`scale` with the opt-in protocol and physics changes (both off by default: the paper's setup).
 
     `envs_per_run = E` runs E envs per run for `rollout_length / E` steps each: the same transitions per
@@ -98,6 +101,7 @@ def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, 
     return dataclasses.replace(
         scale, num_envs=scale.num_envs * envs_per_run, rollout_length=scale.rollout_length // envs_per_run,
         mjx_solver=tuple(mjx_solver) if mjx_solver is not None else scale.mjx_solver,  # hashable
+        mjx_linesearch_chunk=mjx_linesearch_chunk if mjx_linesearch_chunk is not None else scale.mjx_linesearch_chunk,
     )  # fmt: skip
 
 

@@ -398,6 +398,7 @@ def _add_sweep(sub) -> None:
                    help="opt-in protocol: E envs per run, rollout length / E each (the same transitions per "
                         "iteration, 1/E of the sequential steps); the paper's is 1")  # fmt: skip
     cli.add_mjx_solver(p)
+    cli.add_mjx_linesearch_chunk(p)
 
 
 def _sweep(args) -> int:
@@ -405,10 +406,12 @@ def _sweep(args) -> int:
         jax.distributed.initialize()
     experiment = exp_mod.load_experiment(args.experiment)
     scale = exp_mod.with_options(exp_mod.get_scale(args.scale), envs_per_run=args.envs_per_run,
-                                 mjx_solver=args.mjx_solver)  # fmt: skip
-    if args.mjx_solver is not None:
-        for task in experiment.tasks_at(args.scale):
+                                 mjx_solver=args.mjx_solver, mjx_linesearch_chunk=args.mjx_linesearch_chunk)  # fmt: skip
+    for task in experiment.tasks_at(args.scale):
+        if args.mjx_solver is not None:
             envs.check_mjx_solver(task, "mjx", args.mjx_solver)
+        if args.mjx_linesearch_chunk is not None:
+            envs.check_mjx_linesearch_chunk(task, "mjx", args.mjx_linesearch_chunk)
     table = run_sweep(
         experiment, args.scale, args.out, scale=scale, resume=args.resume, force=args.force,
         progress=not args.no_progress, plot=not args.no_plot,

@@ -2,6 +2,7 @@
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 import numpy as np
 import pytest
 
@@ -199,3 +200,47 @@ def test_mujoco_branch_reproduces_step(cheetah_rollout):
     np.testing.assert_array_equal(branched.done[0, :, 0], nxt.done[0])
     np.testing.assert_array_equal(branched.t[0, :, 0], t[0] + 1)
     assert not np.allclose(branched.obs[0, :, 1], branched.obs[0, :, 0])  # the other action differs
+
+
+def test_chunked_line_search_loop_equals_mjx_loop_for_every_trip_count():
+    # A toy search whose trip count differs per batch element (0 to over the cap): the chunked
+    # loop must give MJX's `_while_loop_scan` result exactly, for chunks that do and do not divide the cap.
+    from mujoco.mjx._src import solver
+
+    from discount_jax import linesearch
+
+    targets = jnp.array([0, 1, 3, 7, 8, 20], jnp.int32)
+
+    def search(loop, target):
+        cond = lambda v: v[0] < target  # noqa: E731
+        body = lambda v: (v[0] + 1, v[1] * 0.5 + 1.0)  # noqa: E731
+        return loop(cond, body, (jnp.zeros((), jnp.int32), jnp.ones(())), 8)
+
+    expected = jax.jit(jax.vmap(lambda t: search(solver._while_loop_scan, t)))(targets)
+    np.testing.assert_array_equal(expected[0], [0, 1, 3, 7, 8, 8])  # capped at 8 iterations
+    for chunk in (1, 3, 8, 50):
+        loop = lambda c, b, v, n: linesearch.chunked_while_loop_scan(c, b, v, n, chunk)  # noqa: E731
+        got = jax.jit(jax.vmap(lambda t: search(loop, t)))(targets)
+        for g, e in zip(got, expected):
+            np.testing.assert_array_equal(g, e)
+
+
+def test_chunked_line_search_gives_the_same_halfcheetah_trajectories():
+    # Same physics, bit for bit: 2 envs x 12 steps of halfcheetah (line search capped at 50).
+    plain, chunked = dj.make_env("halfcheetah"), dj.make_env("halfcheetah", mjx_linesearch_chunk=8)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (12, 2, plain.action_size), minval=-1.0, maxval=1.0)
+
+    def rollout(env):
+        state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+        return lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), s.obs), state, actions)[1]
+
+    np.testing.assert_array_equal(jax.jit(lambda: rollout(plain))(), jax.jit(lambda: rollout(chunked))())
+
+
+def test_chunked_line_search_option_rejects_bad_values():
+    with pytest.raises(ValueError, match="mjx_linesearch_chunk must be"):
+        dj.make_env("hopper", mjx_linesearch_chunk=0)
+    with pytest.raises(ValueError, match="MuJoCo tasks on the mjx backend"):
+        dj.make_env("probe", mjx_linesearch_chunk=8)
+    with pytest.raises(ValueError, match="mjx_linesearch_chunk must be"):
+        dj.StaticConfig(task="hopper", total_steps=2048, mjx_linesearch_chunk=True)

@@ -159,10 +159,11 @@ def test_every_paper_experiment_is_defined_and_valid():
 
 def test_opt_in_protocol_and_physics_options_keep_the_transitions_per_iteration():
     paper = E.SCALES["paper"]
-    scale = E.with_options(paper, envs_per_run=8, mjx_solver=(4, 4))
+    scale = E.with_options(paper, envs_per_run=8, mjx_solver=(4, 4), mjx_linesearch_chunk=8)
     static = sweep.static_for(E.load_experiment("ppo-gamma"), scale, "halfcheetah")
     assert (static.num_envs, static.rollout_length, static.batch_size) == (8, 256, 2048)
     assert static.num_iterations == 977 and static.mjx_solver == (4, 4) and static.minibatch_size == 64
+    assert static.mjx_linesearch_chunk == 8
     assert E.with_options(paper) == paper  # both off by default
     assert hash(sweep.static_for(E.load_experiment("ppo-gamma"), E.with_options(paper, mjx_solver=[4, 4]), "ant"))
     with pytest.raises(ValueError, match="must divide the rollout length 2048"):
