@@ -282,6 +282,23 @@ def _attr(rest, key):
     return m.group(1) if m else None
 
 
+def find_outer_scan(comps, entry, T):
+    """(computation, body, condition) of the T-trip while reached from ENTRY through calls, not
+    through other loops' bodies; None if there is none."""
+    todo, seen = [entry], set()
+    while todo:
+        cname = todo.pop(0)
+        if cname in seen or cname not in comps:
+            continue
+        seen.add(cname)
+        for op, rest in comps[cname]:
+            if op == 'while' and f'"known_trip_count":{{"n":"{T}"}}' in rest:
+                return cname, _attr(rest, 'body'), _attr(rest, 'condition')
+            if op in ('call', 'async-start'):
+                todo.append(_attr(rest, 'to_apply') or _attr(rest, 'calls'))
+    return None
+
+
 def analyse_hlo(text, T, dyn_trip):
     """Counts per env step (body of the T-trip scan) with dynamic whiles at dyn_trip iterations."""
     comps, entry = parse_hlo(text)
@@ -342,20 +359,7 @@ def analyse_hlo(text, T, dyn_trip):
         memo[key] = c
         return c
 
-    # find the outer scan: a while with known trip count T reachable from ENTRY through calls
-    # (not through other loops' bodies)
-    outer, todo, seen = None, [entry], set()
-    while todo and not outer:
-        cname = todo.pop(0)
-        if cname in seen or cname not in comps:
-            continue
-        seen.add(cname)
-        for op, rest in comps[cname]:
-            if op == 'while' and f'"known_trip_count":{{"n":"{T}"}}' in rest:
-                outer = (cname, _attr(rest, 'body'), _attr(rest, 'condition'))
-                break
-            if op in ('call', 'async-start'):
-                todo.append(_attr(rest, 'to_apply') or _attr(rest, 'calls'))
+    outer = find_outer_scan(comps, entry, T)
     static = dict(computations=len(comps),
                   fusions=sum(op == 'fusion' for v in comps.values() for op, _ in v),
                   whiles=sum(op == 'while' for v in comps.values() for op, _ in v),

@@ -75,21 +75,10 @@ def attribute(text: str, steps: int, trip: int = 1, depth: int = 2, by: str = "n
             key = _where(op, rest, depth) if by == "name" else (nest.lstrip("/") or "(step body)") + f" {op}"
             counts[key] += weight
 
-    # The outer scan: a T-trip `while` reached from ENTRY through calls, not through loop bodies.
-    body, todo, seen = None, [entry], set()
-    while todo and body is None:
-        cname = todo.pop(0)
-        if cname in seen or cname not in comps:
-            continue
-        seen.add(cname)
-        for op, rest in comps[cname]:
-            if op == "while" and f'"known_trip_count":{{"n":"{steps}"}}' in rest:
-                body = el._attr(rest, "body")
-                break
-            if op in ("call", "async-start"):
-                todo.append(el._attr(rest, "to_apply") or el._attr(rest, "calls"))
-    if body is None:
+    outer = el.find_outer_scan(comps, entry, steps)
+    if outer is None:
         raise SystemExit(f"no while with known trip count {steps} in the dump")
+    body = outer[1]
     walk(body, 1.0)
     return counts, int(sum(counts.values()))
 
