@@ -349,14 +349,31 @@ def _prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
     marker = out / "sweep.json"
     if resume and marker.exists():
         previous = json.loads(marker.read_text())
-        if previous != json.loads(json.dumps(identity)):
-            raise ValueError(f"{out} holds a different sweep ({previous['experiment']} at {previous['scale']}); "
-                             "resume needs the same experiment and scale")  # fmt: skip
+        differences = _differences(previous, json.loads(json.dumps(identity)))
+        if differences:
+            raise ValueError(f"{out} holds a different sweep ({previous['experiment']} at {previous['scale']}; "
+                             f"differs in {', '.join(differences)}); resume needs the same experiment, scale "
+                             "and options")  # fmt: skip
     if force:
         for name in ("checkpoints", "stages", "plots"):
             shutil.rmtree(out / name, ignore_errors=True)
     if jax.process_index() == 0:
         results.atomic_write_json(marker, identity)
+
+
+def _differences(previous: dict, now: dict) -> list[str]:
+    """Names of what differs between two sweep identities.
+
+    A scale option added after a sweep began is absent from its marker: absent counts as the
+    option's default (e.g. `mjx_linesearch_chunk=None`), so such a sweep still resumes.
+    """
+    names = [k for k in ("experiment", "scale") if previous.get(k) != now.get(k)]
+    defaults = {f.name: f.default for f in dataclasses.fields(exp_mod.Scale) if f.default is not dataclasses.MISSING}
+    old, new = previous.get("scale_values", {}), now["scale_values"]
+    for key in sorted(set(old) | set(new)):
+        if old.get(key, json.loads(json.dumps(defaults.get(key)))) != new.get(key):
+            names.append(key)
+    return names
 
 
 def _stage(experiment, scale, task, stage, chosen, out, resume, progress, stop_after, timings) -> pd.DataFrame:

@@ -190,3 +190,20 @@ def test_python_dash_m_is_the_command_with_every_subcommand():
     out = subprocess.run([sys.executable, "-m", "discount_jax", "--help"], capture_output=True, text=True, check=True)
     for command in ("train", "sweep", "plot", "mrp", "bench"):
         assert command in out.stdout
+
+
+def test_resume_accepts_a_sweep_begun_before_an_option_existed_and_names_what_differs(tmp_path):
+    import dataclasses
+
+    tiny = E.SCALES["tiny"]
+    identity = {"experiment": "ppo-gamma", "scale": "tiny", "scale_values": dataclasses.asdict(tiny)}
+    older = json.loads(json.dumps(identity))
+    del older["scale_values"]["mjx_linesearch_chunk"]  # written before the option existed: its default
+    (tmp_path / "sweep.json").write_text(json.dumps(older))
+    sweep._prepare(tmp_path, identity, resume=True, force=False)
+    assert json.loads((tmp_path / "sweep.json").read_text()) == json.loads(json.dumps(identity))
+    changed = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, mjx_linesearch_chunk=8))}
+    with pytest.raises(ValueError, match="differs in mjx_linesearch_chunk"):
+        sweep._prepare(tmp_path, changed, resume=True, force=False)
+    with pytest.raises(ValueError, match="differs in experiment"):
+        sweep._prepare(tmp_path, {**identity, "experiment": "aux"}, resume=True, force=False)
