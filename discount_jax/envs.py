@@ -124,8 +124,7 @@ class BraxTask:
         from brax import envs as brax_envs
 
         self.name = name
-        # Same values, fewer idle iterations under vmap (linesearch.py); applied while tracing.
-        self.linesearch = lambda: linesearch.chunked_linesearch(mjx_linesearch_chunk)  # noqa: E731
+        self.linesearch_chunk = mjx_linesearch_chunk
         self.brax_env = brax_envs.get_environment(name, backend=backend, **kwargs)
         if mjx_solver is not None:
             # Opt-in, changes the physics (BENCHMARKS.md gives its fidelity): MuJoCo's solver and
@@ -139,12 +138,16 @@ class BraxTask:
         self.observation_size = int(shape[-1])
         self.action_size = int(self.brax_env.action_size)
 
+    def _linesearch(self):
+        # Same values, fewer idle iterations under vmap (linesearch.py); takes effect while tracing.
+        return linesearch.chunked_linesearch(self.linesearch_chunk)
+
     def reset(self, key: jax.Array) -> Any:
-        with jax.numpy_rank_promotion("allow"), self.linesearch():
+        with jax.numpy_rank_promotion("allow"), self._linesearch():
             return self.brax_env.reset(key)
 
     def step(self, sim: Any, action: jax.Array):
-        with jax.numpy_rank_promotion("allow"), self.linesearch():
+        with jax.numpy_rank_promotion("allow"), self._linesearch():
             nxt = self.brax_env.step(sim, action)
         # Brax reports done for natural terminations only (we apply no Brax wrappers).
         return nxt, nxt.obs, nxt.reward, nxt.done
