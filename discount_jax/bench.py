@@ -210,8 +210,9 @@ def ours_at_brax_config(task: str, brax: BraxConfig, backend: str, reps: int,
                         mjx_linesearch_chunk: int | None = None) -> dict[str, Any]:  # fmt: skip
     """Our trainer at Brax's configuration: `num_envs` envs, GAE, the same transitions and minibatches."""
     static = cfg.StaticConfig(
-        task=task, backend=backend, mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, num_envs=brax.num_envs, rollout_length=brax.rollout_length,
-        total_steps=brax.steps_per_iteration, num_minibatches=brax.num_minibatches, epochs=brax.updates_per_batch,
+        task=task, backend=backend, mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk,
+        num_envs=brax.num_envs, rollout_length=brax.rollout_length, total_steps=brax.steps_per_iteration,
+        num_minibatches=brax.num_minibatches, epochs=brax.updates_per_batch,
     )  # fmt: skip
     trainer = make_trainer(static)
     hp = cfg.hparams("ppo", gamma_critic=brax.discounting, gae_lambda=brax.gae_lambda)
@@ -553,14 +554,12 @@ def preset_from_args(args) -> Preset:
         changes["brax"] = None
     if args.no_full_program:
         changes["full_program"] = False
-    if getattr(args, "mjx_solver", None) is not None:
-        for task in changes.get("tasks", preset.tasks):
-            envs.check_mjx_solver(task, args.backend, args.mjx_solver)
-        changes["mjx_solver"] = tuple(args.mjx_solver)
-    if getattr(args, "mjx_linesearch_chunk", None) is not None:
-        for task in changes.get("tasks", preset.tasks):
-            envs.check_mjx_linesearch_chunk(task, args.backend, args.mjx_linesearch_chunk)
-        changes["mjx_linesearch_chunk"] = args.mjx_linesearch_chunk
+    solver, chunk = getattr(args, "mjx_solver", None), getattr(args, "mjx_linesearch_chunk", None)
+    envs.check_mjx_options(changes.get("tasks", preset.tasks), args.backend, solver, chunk)
+    if solver is not None:
+        changes["mjx_solver"] = tuple(solver)
+    if chunk is not None:
+        changes["mjx_linesearch_chunk"] = chunk
     return dataclasses.replace(preset, **changes)
 
 

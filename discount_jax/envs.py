@@ -310,6 +310,15 @@ def check_mjx_linesearch_chunk(task: str, backend: str, chunk: Any) -> None:
     linesearch.check_chunk(chunk)
 
 
+def check_mjx_options(tasks: Any, backend: str, mjx_solver: Any = None, mjx_linesearch_chunk: Any = None) -> None:
+    """The MJX options, checked for every task a command will run, before anything compiles."""
+    for task in tasks:
+        if mjx_solver is not None:
+            check_mjx_solver(task, backend, mjx_solver)
+        if mjx_linesearch_chunk is not None:
+            check_mjx_linesearch_chunk(task, backend, mjx_linesearch_chunk)
+
+
 def make_env(
     task: str,
     *,

@@ -87,6 +87,8 @@ SCALES = {
     # of the 2048-step rollout; we run the 977 whole iterations that reach it (2,000,896 steps).
     "paper": Scale(total_steps=PAPER_STEPS, seeds=30, search_seeds=3, lr_grid=PAPER_LR_GRID, chunk_iterations=25),
 }
+
+
 def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, int] | None = None,
                  mjx_linesearch_chunk: int | None = None) -> Scale:  # fmt: skip
     """`scale` with the opt-in protocol and physics changes (both off by default: the paper's setup).

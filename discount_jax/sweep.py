@@ -424,11 +424,7 @@ def _sweep(args) -> int:
     experiment = exp_mod.load_experiment(args.experiment)
     scale = exp_mod.with_options(exp_mod.get_scale(args.scale), envs_per_run=args.envs_per_run,
                                  mjx_solver=args.mjx_solver, mjx_linesearch_chunk=args.mjx_linesearch_chunk)  # fmt: skip
-    for task in experiment.tasks_at(args.scale):
-        if args.mjx_solver is not None:
-            envs.check_mjx_solver(task, "mjx", args.mjx_solver)
-        if args.mjx_linesearch_chunk is not None:
-            envs.check_mjx_linesearch_chunk(task, "mjx", args.mjx_linesearch_chunk)
+    envs.check_mjx_options(experiment.tasks_at(args.scale), "mjx", args.mjx_solver, args.mjx_linesearch_chunk)
     table = run_sweep(
         experiment, args.scale, args.out, scale=scale, resume=args.resume, force=args.force,
         progress=not args.no_progress, plot=not args.no_plot,
