@@ -10,8 +10,8 @@ halfcheetah, walker2d, hopper). This script swaps in a `while_loop` with the sam
 while not done, at most `ls_iterations` times; checked bit for bit against the scan here) and
 records the trip count of every line search of every env, random actions from Brax's reset
 states. A batched early-exit loop would run the maximum over the batch, which the script
-estimates by resampling for several batch sizes. With `--chunk K` it also times MJX's loop against
-`discount_jax.linesearch`'s chunked one (same process, alternating calls, median of 5). Runs on any
+estimates by resampling for several batch sizes. With `--chunk K1,K2` it also times MJX's loop against
+`discount_jax.linesearch`'s chunked ones (same process, alternating calls, median of 5). Runs on any
 device; prints and writes JSON.
 """
 
@@ -55,8 +55,13 @@ def main() -> None:
     ap.add_argument("--envs", type=int, default=64)
     ap.add_argument("--steps", type=int, default=100, help="env steps (each n_frames physics steps)")
     ap.add_argument("--out", default=None)
-    ap.add_argument("--chunk", type=int, default=0, help="also time MJX's loop against chunks of this size")
+    ap.add_argument("--chunk", default="", help="also time MJX's loop against chunks of these sizes (e.g. 4,8,16)")
+    ap.add_argument("--unroll", action="store_true", help="with --chunk: also each chunk size with its scan unrolled")
+    ap.add_argument("--no-count", action="store_true", help="only the timing: skip recording trip counts")
     args = ap.parse_args()
+    path = os.path.join(args.out, f"linesearch_{args.task}_{args.envs}envs.json") if args.out else None
+    if path and os.path.exists(path):
+        raise SystemExit(f"{path} exists; not writing over it (choose another --out)")
 
     from brax import envs as brax_envs
     from mujoco.mjx._src import solver
@@ -81,46 +86,66 @@ def main() -> None:
         solver._while_loop_scan = early_exit(None)
         try:
             q_early = program()(start, actions)
-            solver._while_loop_scan = early_exit(record)
-            jax.block_until_ready(program()(start, actions))
+            if not args.no_count:
+                solver._while_loop_scan = early_exit(record)
+                jax.block_until_ready(program()(start, actions))
         finally:
             solver._while_loop_scan = original
-    trips = np.concatenate(record)
-    timing = {}
-    if args.chunk:  # same process, alternating calls: MJX's loop against the chunked one
-        from discount_jax.linesearch import chunked_linesearch
-
-        with jax.numpy_rank_promotion("allow"):
-            mjx_loop = program().lower(start, actions).compile()
-            with chunked_linesearch(args.chunk):
-                chunked = program().lower(start, actions).compile()
-            assert bool(jnp.all(mjx_loop(start, actions) == chunked(start, actions))), "chunked loop differs"
-            times = {"mjx_loop": [], f"chunked_{args.chunk}": []}
-            for _ in range(5):
-                for name, fn in zip(times, (mjx_loop, chunked)):
-                    jax.block_until_ready(fn(start, actions))
-                    t0 = time.perf_counter()
-                    jax.block_until_ready(fn(start, actions))
-                    times[name].append((time.perf_counter() - t0) / args.steps * 1e3)
-        timing = {f"{name}_ms_per_env_step_median": float(np.median(v)) for name, v in times.items()}
-    rng = np.random.default_rng(0)
-    batch_max = {n: float(np.mean([trips[rng.integers(0, trips.size, n)].max() for _ in range(2000)]))
-                 for n in (1, 16, 150, 1050)}  # fmt: skip
+    timing = time_chunked(args, program, start, actions) if args.chunk else {}
     result = {
         "task": args.task, "envs": args.envs, "steps": args.steps, "device": jax.devices()[0].device_kind,
         "date": datetime.date.today().isoformat(), "jax": jax.__version__,
         "ls_iterations_cap": int(env.sys.opt.ls_iterations), "solver_iterations_cap": int(env.sys.opt.iterations),
-        "identical_to_scan": bool(jnp.all(q_scan == q_early)), "line_searches": int(trips.size),
-        "mean": float(trips.mean()), "median": float(np.median(trips)),
-        "p90": float(np.percentile(trips, 90)), "p99": float(np.percentile(trips, 99)), "max": int(trips.max()),
-        "survival": {k: float((trips > k).mean()) for k in (1, 2, 4, 8, 16, 25, 40)},
-        "expected_batch_max": batch_max, **timing,
+        "identical_to_scan": bool(jnp.all(q_scan == q_early)), **timing,
     }  # fmt: skip
+    if record:
+        result.update(trip_counts(np.concatenate(record)))
     print(json.dumps(result, indent=1))
     if args.out:
         os.makedirs(args.out, exist_ok=True)
-        with open(os.path.join(args.out, f"linesearch_{args.task}.json"), "w") as f:
+        with open(path, "w") as f:
             json.dump(result, f, indent=1)
+
+
+def time_chunked(args, program, start, actions) -> dict:
+    """Same process, alternating calls, median of 5: MJX's loop against each chunked one (checked identical)."""
+    from discount_jax.linesearch import chunked_linesearch
+
+    variants = [(int(k), False) for k in args.chunk.split(",")]
+    variants += [(k, True) for k, _ in variants] if args.unroll else []
+    with jax.numpy_rank_promotion("allow"):
+        programs, compile_s = {"mjx_loop": program().lower(start, actions).compile()}, {}
+        for k, unroll in variants:
+            name = f"chunked_{k}" + ("_unrolled" if unroll else "")
+            t0 = time.perf_counter()
+            with chunked_linesearch(k, unroll):
+                programs[name] = program().lower(start, actions).compile()
+            compile_s[name] = time.perf_counter() - t0
+        reference = programs["mjx_loop"](start, actions)
+        for name, fn in programs.items():
+            assert bool(jnp.all(fn(start, actions) == reference)), f"{name} differs from MJX's loop"
+        times = {name: [] for name in programs}
+        for _ in range(5):
+            for name, fn in programs.items():
+                jax.block_until_ready(fn(start, actions))
+                t0 = time.perf_counter()
+                jax.block_until_ready(fn(start, actions))
+                times[name].append((time.perf_counter() - t0) / args.steps * 1e3)
+    return {"ms_per_env_step_median": {name: float(np.median(v)) for name, v in times.items()},
+            "trace_and_compile_s": compile_s}  # fmt: skip
+
+
+def trip_counts(trips: np.ndarray) -> dict:
+    """Distribution of the line searches' trip counts, and the expected maximum over a batch (resampled)."""
+    rng = np.random.default_rng(0)
+    batch_max = {n: float(np.mean([trips[rng.integers(0, trips.size, n)].max() for _ in range(2000)]))
+                 for n in (1, 16, 150, 1050)}  # fmt: skip
+    return {
+        "line_searches": int(trips.size), "mean": float(trips.mean()), "median": float(np.median(trips)),
+        "p90": float(np.percentile(trips, 90)), "p99": float(np.percentile(trips, 99)), "max": int(trips.max()),
+        "survival": {k: float((trips > k).mean()) for k in (1, 2, 4, 8, 16, 25, 40)},
+        "expected_batch_max": batch_max,
+    }  # fmt: skip
 
 
 if __name__ == "__main__":

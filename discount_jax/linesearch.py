@@ -19,9 +19,12 @@ import jax.numpy as jnp
 from jax import lax
 
 
-def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: Any, max_iter: int,
-                            chunk: int) -> Any:  # fmt: skip
-    """`body` while `cond`, at most `max_iter` times, checked for the whole batch every `chunk` steps."""
+def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: Any, max_iter: int, chunk: int,
+                            unroll: bool = False) -> Any:  # fmt: skip
+    """`body` while `cond`, at most `max_iter` times, checked for the whole batch every `chunk` steps.
+
+    `unroll=True` unrolls each chunk's scan (same values; for timing whether the loop's own carry copies matter).
+    """
 
     def step(carry, _):
         val, go, i = carry
@@ -31,7 +34,7 @@ def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: An
         return (val, go, i + 1), None
 
     def chunk_of_steps(carry):
-        return lax.scan(step, carry, None, length=chunk)[0]
+        return lax.scan(step, carry, None, length=chunk, unroll=chunk if unroll else 1)[0]
 
     def more(carry):
         _, go, i = carry
@@ -47,7 +50,7 @@ def check_chunk(chunk: Any) -> None:
 
 
 @contextlib.contextmanager
-def chunked_linesearch(chunk: int | None) -> Iterator[None]:
+def chunked_linesearch(chunk: int | None, unroll: bool = False) -> Iterator[None]:
     """While tracing inside it, MJX's line search runs in chunks of `chunk` (None: unchanged)."""
     if chunk is None:
         yield
@@ -57,7 +60,7 @@ def chunked_linesearch(chunk: int | None) -> Iterator[None]:
     if not hasattr(solver, "_while_loop_scan"):  # another MJX: its line search is not this loop
         raise RuntimeError("this mujoco-mjx has no solver._while_loop_scan; mjx_linesearch_chunk needs 3.17's")
     original = solver._while_loop_scan
-    solver._while_loop_scan = lambda c, b, v, n: chunked_while_loop_scan(c, b, v, n, chunk)
+    solver._while_loop_scan = lambda c, b, v, n: chunked_while_loop_scan(c, b, v, n, chunk, unroll)
     try:
         yield
     finally:

@@ -204,7 +204,8 @@ def test_mujoco_branch_reproduces_step(cheetah_rollout):
 
 def test_chunked_line_search_loop_equals_mjx_loop_for_every_trip_count():
     # A toy search whose trip count differs per batch element (0 to over the cap): the chunked
-    # loop must give MJX's `_while_loop_scan` result exactly, for chunks that do and do not divide the cap.
+    # loop must give MJX's `_while_loop_scan` result exactly, for chunks that do and do not divide the cap,
+    # rolled or unrolled.
     from mujoco.mjx._src import solver
 
     from discount_jax import linesearch
@@ -218,8 +219,8 @@ def test_chunked_line_search_loop_equals_mjx_loop_for_every_trip_count():
 
     expected = jax.jit(jax.vmap(lambda t: search(solver._while_loop_scan, t)))(targets)
     np.testing.assert_array_equal(expected[0], [0, 1, 3, 7, 8, 8])  # capped at 8 iterations
-    for chunk in (1, 3, 8, 50):
-        loop = lambda c, b, v, n: linesearch.chunked_while_loop_scan(c, b, v, n, chunk)  # noqa: E731
+    for chunk, unroll in ((1, False), (3, False), (8, False), (50, False), (3, True)):
+        loop = lambda c, b, v, n: linesearch.chunked_while_loop_scan(c, b, v, n, chunk, unroll)  # noqa: E731
         got = jax.jit(jax.vmap(lambda t: search(loop, t)))(targets)
         for g, e in zip(got, expected):
             np.testing.assert_array_equal(g, e)

@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# One device call running a benchmark script with brax and mujoco installed, e.g. from the device tool (carry [".whl"]):
+#   bash benchmarks/device_python.sh benchmarks/linesearch_iters.py --task halfcheetah --envs 1050 --chunk 8 --out $OUT/ls
+# Output goes to the terminal and to $OUT/python.log (warnings dropped).
+set -uo pipefail
+source benchmarks/device_env.sh
+python3 "$@" 2>&1 | grep -v -i "warn" | tee -a "$OUT/python.log"
