@@ -121,9 +121,10 @@ def time_chunked(args, program, start, actions) -> dict:
             with chunked_linesearch(k, unroll):
                 programs[name] = program().lower(start, actions).compile()
             compile_s[name] = time.perf_counter() - t0
+        # On a GPU MJX itself is not bitwise deterministic from call to call (mjx_loop against itself is the
+        # baseline), so the difference is reported rather than asserted; the CPU test asserts equality.
         reference = programs["mjx_loop"](start, actions)
-        for name, fn in programs.items():
-            assert bool(jnp.all(fn(start, actions) == reference)), f"{name} differs from MJX's loop"
+        max_diff = {name: float(jnp.max(jnp.abs(fn(start, actions) - reference))) for name, fn in programs.items()}
         times = {name: [] for name in programs}
         for _ in range(5):
             for name, fn in programs.items():
@@ -132,7 +133,7 @@ def time_chunked(args, program, start, actions) -> dict:
                 jax.block_until_ready(fn(start, actions))
                 times[name].append((time.perf_counter() - t0) / args.steps * 1e3)
     return {"ms_per_env_step_median": {name: float(np.median(v)) for name, v in times.items()},
-            "trace_and_compile_s": compile_s}  # fmt: skip
+            "trace_and_compile_s": compile_s, "max_abs_q_diff_to_mjx_loop": max_diff}  # fmt: skip
 
 
 def trip_counts(trips: np.ndarray) -> dict:

@@ -43,7 +43,7 @@ from jax import lax
 
 from discount_jax import cli
 from discount_jax import config as cfg
-from discount_jax import envs, experiment as exp_mod, results
+from discount_jax import envs, experiment as exp_mod, linesearch, results
 from discount_jax.sweep import static_for
 from discount_jax.train import make_trainer
 
@@ -166,7 +166,10 @@ class TaskPrograms:
         self.key_epochs = _keys(max_runs, 2)
 
     def programs(self, runs: int, full: bool) -> dict[str, tuple[Any, tuple]]:
-        """(a) raw step, (a') our step, (c) rollout and learner phases, (d, e) the full iteration if `full`."""
+        """(a) raw step, (a') our step, (c) rollout and learner phases, (d, e) the full iteration if `full`.
+
+        With our line search on (the default), (a0) `mjx_loop` is the raw step with MJX's own loop.
+        """
         env, head = self.env, lambda tree: jax.tree.map(lambda x: x[:runs], tree)  # noqa: E731
         actions = jax.random.uniform(jax.random.PRNGKey(1), (self.steps, runs, env.action_size), minval=-1.0,
                                      maxval=1.0)  # fmt: skip
@@ -174,6 +177,11 @@ class TaskPrograms:
         def raw(sim, acts):
             step = jax.vmap(lambda s, a: env.task.step(s, a)[0])
             return lax.scan(lambda s, a: (step(s, a), None), sim, acts)[0]
+
+        def mjx_loop(sim, acts):  # Brax's step as MJX runs it, outside our line-search swap
+            with jax.numpy_rank_promotion("allow"):
+                step = jax.vmap(env.task.brax_env.step)
+                return lax.scan(lambda s, a: (step(s, a), None), sim, acts)[0]
 
         def wrapped(state, acts):
             return lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), None), state, acts)[0]
@@ -187,6 +195,8 @@ class TaskPrograms:
             "rollout": (jax.jit(jax.vmap(self.short_trainer.rollout)).lower(state, hp), (state, hp)),
             "learn": (jax.jit(jax.vmap(self.trainer.learn)).lower(*learn_args), learn_args),
         }
+        if getattr(env.task, "linesearch_chunk", 0):
+            programs["mjx_loop"] = (jax.jit(mjx_loop).lower(sim, actions), (sim, actions))
         if full:
             iteration = jax.jit(jax.vmap(lambda s, h: self.trainer.run_iterations(s, h, 1)))
             programs["iteration"] = (iteration.lower(state, hp), (state, hp))
@@ -336,7 +346,9 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
         row[f"{name}_s"] = _timed(program, args, preset.reps)
         log(f"{task} R={runs} {name}: {row[f'{name}_s']:.4f} s (compile {compile_s:.1f} s)")
         if {"raw_s", "env_s", "rollout_s", "learn_s"} <= set(row) and row not in report["rows"]:
-            report["rows"].append(_derive(row, preset))
+            report["rows"].append(row)
+        if row in report["rows"]:
+            _derive(row, preset)  # again when the optional (a0) arrives after the others
             update()
     # Say what the deadline left untimed rather than print an empty table.
     report["not_timed"] = [
@@ -382,6 +394,9 @@ def _derive(row: dict[str, Any], preset: Preset) -> dict[str, Any]:
     row["iteration_s"] = iteration_s
     row["trainer_steps_per_s"] = runs * rollout_length / iteration_s
     row["trainer_over_raw"] = row["trainer_steps_per_s"] / row["raw_steps_per_s"]
+    if "mjx_loop_s" in row:  # (a0): the raw step with MJX's own line-search loop
+        row["mjx_loop_ms_per_step"] = 1e3 * row["mjx_loop_s"] / steps
+        row["trainer_over_mjx_loop"] = row["trainer_steps_per_s"] / (runs * steps / row["mjx_loop_s"])
     return row
 
 
@@ -461,10 +476,11 @@ def _solver_note(mjx_solver: Any) -> str:
 
 
 def _linesearch_note(chunk: Any) -> str:
-    if chunk is None:
-        return ""
-    return (f" MJX's line search in chunks of {chunk} that stop when the whole batch is done (same values) in our"
-            " programs and the raw limit.")
+    if chunk == 0:
+        return " MJX's own line-search loop (`--mjx-linesearch-chunk 0`) in our programs and the raw limit."
+    chunk = linesearch.DEFAULT_CHUNK if chunk is None else chunk
+    return (f" MJX's line search in unrolled chunks of {chunk} that stop when the whole batch is done (same values)"
+            " in our programs and the raw limit; Brax's own trainer (f) keeps MJX's loop.")
 
 
 def render_markdown(report: dict[str, Any]) -> str:
@@ -478,14 +494,16 @@ def render_markdown(report: dict[str, Any]) -> str:
         + _linesearch_note(report["preset"].get("mjx_linesearch_chunk")),
         "",
         "| task | R | (a) raw MJX ms/step | raw steps/s | our env ms/step | (c) rollout ms/step | (c) learn ms/iter "
-        "| (b) trainer steps/s | (b)/(a) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| (b) trainer steps/s | (b)/(a) | (a0) MJX's own line search ms/step | (b)/(a0) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["rows"]:
+        a0 = (f"{r['mjx_loop_ms_per_step']:.2f} | {r['trainer_over_mjx_loop']:.2f}" if "mjx_loop_ms_per_step" in r
+              else "— | —")  # fmt: skip
         lines.append(
             f"| {r['task']} | {r['runs']} | {r['raw_ms_per_step']:.2f} | {r['raw_steps_per_s']:,.0f} | "
             f"{r['env_ms_per_step']:.2f} | {r['rollout_ms_per_step']:.2f} | {r['learn_ms']:.1f} | "
-            f"{r['trainer_steps_per_s']:,.0f} | {r['trainer_over_raw']:.2f} |"
+            f"{r['trainer_steps_per_s']:,.0f} | {r['trainer_over_raw']:.2f} | {a0} |"
         )
     for skipped in report.get("not_timed", []):
         lines.append(f"\nNot timed (deadline): {skipped['task']} R = {skipped['runs']}: {', '.join(skipped['programs'])}")

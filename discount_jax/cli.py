@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Sequence
 
 from discount_jax import config as cfg
-from discount_jax import envs
+from discount_jax import envs, linesearch
 
 
 def _add_train(sub) -> None:
@@ -55,10 +55,10 @@ def add_mjx_solver(parser: argparse.ArgumentParser) -> None:
 
 
 def add_mjx_linesearch_chunk(parser: argparse.ArgumentParser) -> None:
-    """The opt-in `--mjx-linesearch-chunk K` option (train, sweep and bench): same physics, fewer idle steps."""
+    """`--mjx-linesearch-chunk K` (train, sweep and bench): same physics, fewer idle steps; None: the default."""
     parser.add_argument("--mjx-linesearch-chunk", type=int, default=None, metavar="K",
-                        help="opt-in: MJX's line search in chunks of K that stop once the whole batch is done "
-                             "(same values)")  # fmt: skip
+                        help="MJX's line search in unrolled chunks of K that stop once the whole batch is done "
+                             f"(same values; default {linesearch.DEFAULT_CHUNK}; 0: MJX's own loop)")  # fmt: skip
 
 
 def _train(args: argparse.Namespace) -> int:

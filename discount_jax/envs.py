@@ -120,7 +120,7 @@ class BraxTask:
     """
 
     def __init__(self, name: str, backend: str, mjx_solver: tuple[int, int] | None = None,
-                 mjx_linesearch_chunk: int | None = None, **kwargs: Any):  # fmt: skip
+                 mjx_linesearch_chunk: int = 0, **kwargs: Any):  # fmt: skip
         from brax import envs as brax_envs
 
         self.name = name
@@ -302,7 +302,7 @@ def check_mjx_solver(task: str, backend: str, mjx_solver: Any) -> None:
 
 
 def check_mjx_linesearch_chunk(task: str, backend: str, chunk: Any) -> None:
-    """`chunk` must be an integer >= 1, for a MuJoCo task on mjx."""
+    """`chunk` must be an integer >= 1 (0: MJX's own loop), for a MuJoCo task on mjx."""
     if backend != "mjx" or task not in MUJOCO_TASKS:
         raise ValueError(
             f"mjx_linesearch_chunk applies to the MuJoCo tasks on the mjx backend, got {task!r} on {backend!r}"
@@ -339,9 +339,11 @@ def make_env(
     caps MuJoCo's solver (opt-in: it changes the physics; `(4, 4)` kept
     halfcheetah within its chaos baseline at 4.1x the speed on an H100,
     2026-12-13, BENCHMARKS.md).  `mjx_linesearch_chunk=K` runs MJX's line
-    search in chunks of K that stop once every env in the batch is done:
-    the same values (tested bit for bit), fewer idle iterations under vmap
-    (opt-in until it is timed on the GPU; see `linesearch`).
+    search in unrolled chunks of K that stop once every env in the batch is
+    done: the same values (tested bit for bit), fewer idle iterations under
+    vmap.  None (the default) is `linesearch.DEFAULT_CHUNK` on the MuJoCo
+    tasks on mjx (2.3x faster halfcheetah steps at 1050 envs on an H100,
+    2026-12-13); 0 is MJX's own 50-step loop.
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")
@@ -355,7 +357,8 @@ def make_env(
         task_kwargs["mjx_solver"] = tuple(mjx_solver)
     if mjx_linesearch_chunk is not None:
         check_mjx_linesearch_chunk(task, backend, mjx_linesearch_chunk)
-        task_kwargs["mjx_linesearch_chunk"] = mjx_linesearch_chunk
+    if task in MUJOCO_TASKS and backend == "mjx":
+        task_kwargs["mjx_linesearch_chunk"] = linesearch.resolve_chunk(mjx_linesearch_chunk)
     if task == "probe":
         raw = ProbeTask(**task_kwargs)
     else:

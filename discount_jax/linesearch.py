@@ -1,4 +1,4 @@
-"""MJX's line search without its idle iterations under `vmap` (same values; opt-in, see BENCHMARKS.md).
+"""MJX's line search without its idle iterations under `vmap` (same values; on by default, see BENCHMARKS.md).
 
 mujoco-mjx runs its line search as `_while_loop_scan(cond, body, init, max_iter)`: a `scan` of
 `max_iter` steps, each `cond(c, body, no-op)` with `c = cond(val)`.  Under `vmap` the `cond`
@@ -7,7 +7,9 @@ hopper, walker2d) although most line searches end after a few.  `chunked_while_l
 runs the same steps in chunks of `chunk` inside a `while_loop` that stops once every env's
 `c` is false: an env's value sees exactly the same sequence of `body` calls, so the results
 are identical (tested bit for bit); the batch pays for the slowest env's count rounded up to
-a chunk, plus one host read-back of the loop condition per chunk.
+a chunk, plus one host read-back of the loop condition per chunk.  Each chunk's `scan` is unrolled:
+on an H100 (halfcheetah, 1050 envs, 2026-12-13) that took the step from 15.1 ms (chunks of 8,
+rolled) to 8.9 ms, against 20.8 ms for MJX's loop; the loop's carry copies were most of the cost.
 """
 
 from __future__ import annotations
@@ -18,12 +20,14 @@ from typing import Any, Callable, Iterator
 import jax.numpy as jnp
 from jax import lax
 
+DEFAULT_CHUNK = 8  # make_env's default on the MJX tasks; 0: MJX's own loop
+
 
 def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: Any, max_iter: int, chunk: int,
-                            unroll: bool = False) -> Any:  # fmt: skip
+                            unroll: bool = True) -> Any:  # fmt: skip
     """`body` while `cond`, at most `max_iter` times, checked for the whole batch every `chunk` steps.
 
-    `unroll=True` unrolls each chunk's scan (same values; for timing whether the loop's own carry copies matter).
+    `unroll=False` keeps each chunk a rolled `scan` (same values; slower on the GPU, kept to measure it).
     """
 
     def step(carry, _):
@@ -45,19 +49,37 @@ def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: An
 
 
 def check_chunk(chunk: Any) -> None:
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
-        raise ValueError(f"mjx_linesearch_chunk must be an integer >= 1 (or None: MJX's own loop), got {chunk!r}")
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 0:
+        raise ValueError(
+            f"mjx_linesearch_chunk must be an integer >= 1, or 0 for MJX's own loop (None: the default, "
+            f"{DEFAULT_CHUNK}), got {chunk!r}"
+        )
+
+
+def available() -> bool:
+    """Whether this mujoco-mjx runs its line search as the `_while_loop_scan` this module replaces."""
+    from mujoco.mjx._src import solver
+
+    return hasattr(solver, "_while_loop_scan")
+
+
+def resolve_chunk(chunk: int | None) -> int:
+    """The chunk to use: `chunk` as asked, or for None the default where this MJX allows it (else 0)."""
+    if chunk is None:
+        return DEFAULT_CHUNK if available() else 0
+    check_chunk(chunk)
+    return chunk
 
 
 @contextlib.contextmanager
-def chunked_linesearch(chunk: int | None, unroll: bool = False) -> Iterator[None]:
-    """While tracing inside it, MJX's line search runs in chunks of `chunk` (None: unchanged)."""
-    if chunk is None:
+def chunked_linesearch(chunk: int | None, unroll: bool = True) -> Iterator[None]:
+    """While tracing inside it, MJX's line search runs in chunks of `chunk` (None or 0: unchanged)."""
+    if not chunk:
         yield
         return
     from mujoco.mjx._src import solver
 
-    if not hasattr(solver, "_while_loop_scan"):  # another MJX: its line search is not this loop
+    if not available():  # another MJX: its line search is not this loop
         raise RuntimeError("this mujoco-mjx has no solver._while_loop_scan; mjx_linesearch_chunk needs 3.17's")
     original = solver._while_loop_scan
     solver._while_loop_scan = lambda c, b, v, n: chunked_while_loop_scan(c, b, v, n, chunk, unroll)

@@ -361,16 +361,20 @@ def _prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
         results.atomic_write_json(marker, identity)
 
 
+SAME_VALUES = {"mjx_linesearch_chunk"}  # scale options a resumed sweep may change: same values (linesearch.py)
+
+
 def _differences(previous: dict, now: dict) -> list[str]:
     """Names of what differs between two sweep identities.
 
     A scale option added after a sweep began is absent from its marker: absent counts as the
-    option's default (e.g. `mjx_linesearch_chunk=None`), so such a sweep still resumes.
+    option's default (e.g. `mjx_solver=None`), so such a sweep still resumes.  Options that change
+    how values are computed but not the values (`SAME_VALUES`) may differ.
     """
     names = [k for k in ("experiment", "scale") if previous.get(k) != now.get(k)]
     defaults = {f.name: f.default for f in dataclasses.fields(exp_mod.Scale) if f.default is not dataclasses.MISSING}
     old, new = previous.get("scale_values", {}), now["scale_values"]
-    for key in sorted(set(old) | set(new)):
+    for key in sorted((set(old) | set(new)) - SAME_VALUES):
         if old.get(key, json.loads(json.dumps(defaults.get(key)))) != new.get(key):
             names.append(key)
     return names

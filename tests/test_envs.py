@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import discount_jax as dj
-from discount_jax import envs
+from discount_jax import envs, linesearch
 
 
 @pytest.mark.parametrize(
@@ -208,8 +208,6 @@ def test_chunked_line_search_loop_equals_mjx_loop_for_every_trip_count():
     # rolled or unrolled.
     from mujoco.mjx._src import solver
 
-    from discount_jax import linesearch
-
     targets = jnp.array([0, 1, 3, 7, 8, 20], jnp.int32)
 
     def search(loop, target):
@@ -227,8 +225,10 @@ def test_chunked_line_search_loop_equals_mjx_loop_for_every_trip_count():
 
 
 def test_chunked_line_search_gives_the_same_halfcheetah_trajectories():
-    # Same physics, bit for bit: 2 envs x 12 steps of halfcheetah (line search capped at 50).
-    plain, chunked = dj.make_env("halfcheetah"), dj.make_env("halfcheetah", mjx_linesearch_chunk=8)
+    # Same physics, bit for bit: 2 envs x 12 steps of halfcheetah (line search capped at 50), MJX's
+    # own loop against the default (unrolled chunks of 8).
+    plain, chunked = dj.make_env("halfcheetah", mjx_linesearch_chunk=0), dj.make_env("halfcheetah")
+    assert (plain.task.linesearch_chunk, chunked.task.linesearch_chunk) == (0, linesearch.DEFAULT_CHUNK)
     actions = jax.random.uniform(jax.random.PRNGKey(1), (12, 2, plain.action_size), minval=-1.0, maxval=1.0)
 
     def rollout(env):
@@ -240,8 +240,21 @@ def test_chunked_line_search_gives_the_same_halfcheetah_trajectories():
 
 def test_chunked_line_search_option_rejects_bad_values():
     with pytest.raises(ValueError, match="mjx_linesearch_chunk must be"):
-        dj.make_env("hopper", mjx_linesearch_chunk=0)
+        dj.make_env("hopper", mjx_linesearch_chunk=-1)
     with pytest.raises(ValueError, match="MuJoCo tasks on the mjx backend"):
         dj.make_env("probe", mjx_linesearch_chunk=8)
     with pytest.raises(ValueError, match="mjx_linesearch_chunk must be"):
         dj.StaticConfig(task="hopper", total_steps=2048, mjx_linesearch_chunk=True)
+
+
+def test_default_line_search_falls_back_to_mjx_loop_where_mjx_has_no_while_loop_scan(monkeypatch):
+    # Another mujoco-mjx without `_while_loop_scan`: the default quietly keeps MJX's loop; asking for
+    # chunks explicitly is an error that says why (raised where the swap would happen, at tracing).
+    from mujoco.mjx._src import solver
+
+    monkeypatch.delattr(solver, "_while_loop_scan")
+    assert not linesearch.available() and linesearch.resolve_chunk(None) == 0
+    assert linesearch.resolve_chunk(8) == 8
+    with pytest.raises(RuntimeError, match="_while_loop_scan"):
+        with linesearch.chunked_linesearch(8):
+            pass

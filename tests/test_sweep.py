@@ -198,12 +198,15 @@ def test_resume_accepts_a_sweep_begun_before_an_option_existed_and_names_what_di
     tiny = E.SCALES["tiny"]
     identity = {"experiment": "ppo-gamma", "scale": "tiny", "scale_values": dataclasses.asdict(tiny)}
     older = json.loads(json.dumps(identity))
-    del older["scale_values"]["mjx_linesearch_chunk"]  # written before the option existed: its default
+    del older["scale_values"]["mjx_solver"]  # written before the option existed: its default
     (tmp_path / "sweep.json").write_text(json.dumps(older))
     sweep._prepare(tmp_path, identity, resume=True, force=False)
     assert json.loads((tmp_path / "sweep.json").read_text()) == json.loads(json.dumps(identity))
-    changed = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, mjx_linesearch_chunk=8))}
-    with pytest.raises(ValueError, match="differs in mjx_linesearch_chunk"):
+    # The line-search chunk computes the same values: a sweep may resume with another.
+    same = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, mjx_linesearch_chunk=0))}
+    sweep._prepare(tmp_path, same, resume=True, force=False)
+    changed = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, mjx_solver=(4, 4)))}
+    with pytest.raises(ValueError, match="differs in mjx_solver"):
         sweep._prepare(tmp_path, changed, resume=True, force=False)
     with pytest.raises(ValueError, match="differs in experiment"):
         sweep._prepare(tmp_path, {**identity, "experiment": "aux"}, resume=True, force=False)
