@@ -27,25 +27,29 @@ def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: An
                             unroll: bool = True) -> Any:  # fmt: skip
     """`body` while `cond`, at most `max_iter` times, checked for the whole batch every `chunk` steps.
 
+    The chunks tile `max_iter` exactly (`max_iter // chunk` chunks of `chunk`, then one of the rest),
+    because under `vmap` a step past the cap would still compute `body` (its `cond` is a `select`).
     `unroll=False` keeps each chunk a rolled `scan` (same values; slower on the GPU, kept to measure it).
     """
 
     def step(carry, _):
         val, go, i = carry
-        go = go & (i < max_iter)
         val = lax.cond(go, body_fun, lambda v: v, val)
         go = go & cond_fun(val)
         return (val, go, i + 1), None
 
-    def chunk_of_steps(carry):
-        return lax.scan(step, carry, None, length=chunk, unroll=chunk if unroll else 1)[0]
+    def chunks(carry, length: int, end: int):
+        """While some env goes on and fewer than `end` steps ran: `length` more steps."""
+        run = lambda c: lax.scan(step, c, None, length=length, unroll=length if unroll else 1)[0]  # noqa: E731
+        return lax.while_loop(lambda c: c[1] & (c[2] < end), run, carry)
 
-    def more(carry):
-        _, go, i = carry
-        return go & (i < max_iter)
-
-    start = (init_val, cond_fun(init_val), jnp.zeros((), jnp.int32))
-    return lax.while_loop(more, chunk_of_steps, start)[0]
+    carry = (init_val, cond_fun(init_val), jnp.zeros((), jnp.int32))
+    full, rest = divmod(max_iter, chunk)
+    if full:
+        carry = chunks(carry, chunk, full * chunk)
+    if rest:
+        carry = chunks(carry, rest, max_iter)
+    return carry[0]
 
 
 def check_chunk(chunk: Any) -> None:

@@ -33,6 +33,20 @@ def test_every_phase_is_measured_for_every_run_count(report):
     assert "| probe | 3 |" in text and "**total**" in text
 
 
+def test_mjx_own_loop_column_by_hand(report):
+    # (a0), the raw step with MJX's own line search, is timed only for MJX tasks (the probe has none):
+    # a row with it gets (b)/(a0) = trainer steps/s over R * T / mjx_loop_s; without it the column is blank.
+    assert all("mjx_loop_ms_per_step" not in r for r in report["rows"])
+    row = dict(runs=2, raw_s=0.2, env_s=0.2, rollout_s=0.25, learn_s=0.5, mjx_loop_s=0.5)
+    derived = bench._derive(dict(row), dataclasses.replace(TINY, steps=10, learn=(100, 4, 2)))
+    assert derived["mjx_loop_ms_per_step"] == pytest.approx(50.0)
+    trainer = 2 * 100 / (100 * 0.25 / 10 + 0.5)  # R * rollout / (rollout * step + learn)
+    assert derived["trainer_over_mjx_loop"] == pytest.approx(trainer / (2 * 10 / 0.5))
+    text = bench.render_markdown({**report, "rows": [{**report["rows"][0], **derived, "task": "hopper"}]})
+    assert "| hopper | 2 |" in text and f"| 50.00 | {derived['trainer_over_mjx_loop']:.2f} |" in text
+    assert "— | — |" in bench.render_markdown(report)
+
+
 def test_projection_by_hand():
     # 10 ms per env step at any R, no learning cost: a stage is 977 * 2048 * 0.01 s.
     rows = [dict(task="halfcheetah", runs=r, rollout_ms_per_step=10.0, learn_s=0.0) for r in (1, 1000)]
