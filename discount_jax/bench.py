@@ -85,7 +85,7 @@ class Preset:
     brax_tasks: tuple[str, ...] = ("halfcheetah",)  # (f) costs two compiles of big programs per task
     full_program: bool = True  # (d, e): compile the full one-iteration program
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
-    mjx_linesearch_chunk: int | None = None  # opt-in, same physics (envs.make_env); None: MJX's loop
+    mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
 
 
 PRESETS = {
@@ -174,17 +174,15 @@ class TaskPrograms:
         actions = jax.random.uniform(jax.random.PRNGKey(1), (self.steps, runs, env.action_size), minval=-1.0,
                                      maxval=1.0)  # fmt: skip
 
-        def raw(sim, acts):
-            step = jax.vmap(lambda s, a: env.task.step(s, a)[0])
-            return lax.scan(lambda s, a: (step(s, a), None), sim, acts)[0]
+        def stepping(step):
+            return lambda state, acts: lax.scan(lambda s, a: (jax.vmap(step)(s, a), None), state, acts)[0]
 
-        def mjx_loop(sim, acts):  # Brax's step as MJX runs it, outside our line-search swap
+        def brax_step(sim, action):  # Brax's step as MJX runs it, outside our line-search swap
             with jax.numpy_rank_promotion("allow"):
-                step = jax.vmap(env.task.brax_env.step)
-                return lax.scan(lambda s, a: (step(s, a), None), sim, acts)[0]
+                return env.task.brax_env.step(sim, action)
 
-        def wrapped(state, acts):
-            return lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), None), state, acts)[0]
+        raw, mjx_loop = stepping(lambda s, a: env.task.step(s, a)[0]), stepping(brax_step)
+        wrapped = stepping(env.step)
 
         sim, env_state, state, hp = head(self.sim), head(self.env_state), head(self.train_state), head(self.hp)
         batch, key_epochs = head(self.batch), head(self.key_epochs)

@@ -50,7 +50,7 @@ class StaticConfig:
     metric_window: int = 10
     task_kwargs: tuple[tuple[str, Any], ...] = ()
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change, see envs.make_env
-    mjx_linesearch_chunk: int | None = None  # opt-in, same physics, see envs.make_env
+    mjx_linesearch_chunk: int | None = None  # same physics; None: the default chunk, 0: MJX's loop (envs.make_env)
 
     def __post_init__(self) -> None:
         if self.task not in envs.TASKS:

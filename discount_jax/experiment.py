@@ -62,7 +62,7 @@ class Scale:
     chunk_iterations: int = 10
     checkpoint_every: int = 1  # chunks
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
-    mjx_linesearch_chunk: int | None = None  # opt-in, same physics (envs.make_env); None: MJX's loop
+    mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
 
     def static_options(self) -> dict[str, Any]:
         return dict(
@@ -91,7 +91,8 @@ SCALES = {
 
 def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, int] | None = None,
                  mjx_linesearch_chunk: int | None = None) -> Scale:  # fmt: skip
-    """`scale` with the opt-in protocol and physics changes (both off by default: the paper's setup).
+    """`scale` with the opt-in protocol and physics changes (both off by default: the paper's setup),
+    and the line-search chunk (same values; None keeps the scale's).
 
     `envs_per_run = E` runs E envs per run for `rollout_length / E` steps each: the same transitions per
     iteration, 1/E of the sequential env steps of a program.
