@@ -11,13 +11,15 @@ while not done, at most `ls_iterations` times; checked bit for bit against the s
 records the trip count of every line search of every env, random actions from Brax's reset
 states. A batched early-exit loop would run the maximum over the batch, which the script
 estimates by resampling for several batch sizes. With `--chunk K1,K2` it also times MJX's loop against
-`discount_jax.linesearch`'s chunked ones (same process, alternating calls, median of 5). Runs on any
-device; prints and writes JSON.
+`discount_jax.linesearch`'s chunked ones (same process, alternating calls, median of 5); `--newton-unroll`
+adds the default line search with MJX's Newton loop (`solve`'s `while_loop`, at most `opt.iterations` trips)
+run as one unrolled chunk too — an experiment, not a library option. Runs on any device; prints and writes JSON.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import json
 import os
@@ -57,6 +59,8 @@ def main() -> None:
     ap.add_argument("--out", default=None)
     ap.add_argument("--chunk", default="", help="also time MJX's loop against chunks of these sizes (e.g. 4,8,16)")
     ap.add_argument("--unroll", action="store_true", help="with --chunk: also each chunk size with its scan unrolled")
+    ap.add_argument("--newton-unroll", action="store_true",
+                    help="with --chunk: also the default line search with MJX's Newton loop unrolled")
     ap.add_argument("--no-count", action="store_true", help="only the timing: skip recording trip counts")
     args = ap.parse_args()
     path = os.path.join(args.out, f"linesearch_{args.task}_{args.envs}envs.json") if args.out else None
@@ -91,7 +95,8 @@ def main() -> None:
                 jax.block_until_ready(program()(start, actions))
         finally:
             solver._while_loop_scan = original
-    timing = time_chunked(args, program, start, actions) if args.chunk else {}
+    iterations = int(env.sys.opt.iterations)
+    timing = time_chunked(args, program, start, actions, iterations) if args.chunk else {}
     result = {
         "task": args.task, "envs": args.envs, "steps": args.steps, "device": jax.devices()[0].device_kind,
         "date": datetime.date.today().isoformat(), "jax": jax.__version__,
@@ -107,9 +112,40 @@ def main() -> None:
             json.dump(result, f, indent=1)
 
 
-def time_chunked(args, program, start, actions) -> dict:
+class _Proxy:
+    """`target`'s attributes, but for those in `override`."""
+
+    def __init__(self, target, **override):
+        self._target, self._override = target, override
+
+    def __getattr__(self, name):
+        return self._override[name] if name in self._override else getattr(self._target, name)
+
+
+@contextlib.contextmanager
+def newton_unrolled(iterations: int):
+    """While tracing inside it, MJX's `solve` runs its Newton `while_loop` as one unrolled chunk of `iterations`.
+
+    `solve`'s loop condition already stops at `opt.iterations` trips, so a chunked loop capped there runs
+    the same `body` calls on every env (same values). `solve` reaches `while_loop` through its module's
+    `jax`, which is swapped for a proxy; nothing else in the solver module calls `jax.lax.while_loop`.
+    """
+    from mujoco.mjx._src import solver
+
+    from discount_jax.linesearch import chunked_while_loop_scan
+
+    loop = lambda c, b, v: chunked_while_loop_scan(c, b, v, iterations, iterations)  # noqa: E731
+    original = solver.jax
+    solver.jax = _Proxy(jax, lax=_Proxy(jax.lax, while_loop=loop))
+    try:
+        yield
+    finally:
+        solver.jax = original
+
+
+def time_chunked(args, program, start, actions, iterations: int) -> dict:
     """Same process, alternating calls, median of 5: MJX's loop against each chunked one (checked identical)."""
-    from discount_jax.linesearch import chunked_linesearch
+    from discount_jax.linesearch import DEFAULT_CHUNK, chunked_linesearch
 
     variants = [(int(k), False) for k in args.chunk.split(",")]
     variants += [(k, True) for k, _ in variants] if args.unroll else []
@@ -121,6 +157,11 @@ def time_chunked(args, program, start, actions) -> dict:
             with chunked_linesearch(k, unroll):
                 programs[name] = program().lower(start, actions).compile()
             compile_s[name] = time.perf_counter() - t0
+        if args.newton_unroll and iterations > 1:  # with one iteration MJX's solve has no loop
+            t0 = time.perf_counter()
+            with chunked_linesearch(DEFAULT_CHUNK), newton_unrolled(iterations):
+                programs["default_newton_unrolled"] = program().lower(start, actions).compile()
+            compile_s["default_newton_unrolled"] = time.perf_counter() - t0
         # On a GPU MJX itself is not bitwise deterministic from call to call (mjx_loop against itself is the
         # baseline), so the difference is reported rather than asserted; the CPU test asserts equality.
         reference = programs["mjx_loop"](start, actions)
