@@ -10,6 +10,8 @@ are identical (tested bit for bit); the batch pays for the slowest env's count r
 a chunk, plus one host read-back of the loop condition per chunk.  Each chunk's `scan` is unrolled:
 on an H100 (halfcheetah, 1050 envs, 2026-12-13) that took the step from 15.1 ms (chunks of 8,
 rolled) to 8.9 ms, against 20.8 ms for MJX's loop; the loop's carry copies were most of the cost.
+Where the cap fits in one chunk (ant and humanoid: 4) a large batch has nothing to skip: humanoid at
+1050 envs took 2.54 ms against 2.47 for MJX's loop (same H100, same day), the `while`'s read-back.
 """
 
 from __future__ import annotations
