@@ -11,7 +11,8 @@ while not done, at most `ls_iterations` times; checked bit for bit against the s
 records the trip count of every line search of every env, random actions from Brax's reset
 states. A batched early-exit loop would run the maximum over the batch, which the script
 estimates by resampling for several batch sizes. With `--chunk K1,K2` it also times MJX's loop against
-`discount_jax.linesearch`'s chunked ones (same process, alternating calls, median of 5); `--newton-unroll`
+`discount_jax.linesearch`'s chunked ones (same process, alternating calls, median of 5; `--single-chunk-while`
+adds, for a chunk that holds the whole cap, the `while` the library leaves out there); `--newton-unroll`
 adds the default line search with MJX's Newton loop (`solve`'s `while_loop`, at most `opt.iterations` trips)
 run as one unrolled chunk too — an experiment, not a library option. Runs on any device; prints and writes JSON.
 """
@@ -61,6 +62,8 @@ def main() -> None:
     ap.add_argument("--unroll", action="store_true", help="with --chunk: also each chunk size with its scan unrolled")
     ap.add_argument("--newton-unroll", action="store_true",
                     help="with --chunk: also the default line search with MJX's Newton loop unrolled")
+    ap.add_argument("--single-chunk-while", action="store_true",
+                    help="with --chunk: also each chunk size that holds the whole cap with its `while` kept")
     ap.add_argument("--no-count", action="store_true", help="only the timing: skip recording trip counts")
     args = ap.parse_args()
     path = os.path.join(args.out, f"linesearch_{args.task}_{args.envs}envs.json") if args.out else None
@@ -96,6 +99,7 @@ def main() -> None:
         finally:
             solver._while_loop_scan = original
     iterations = int(env.sys.opt.iterations)
+    args.ls_cap = int(env.sys.opt.ls_iterations)
     timing = time_chunked(args, program, start, actions, iterations) if args.chunk else {}
     result = {
         "task": args.task, "envs": args.envs, "steps": args.steps, "device": jax.devices()[0].device_kind,
@@ -147,14 +151,16 @@ def time_chunked(args, program, start, actions, iterations: int) -> dict:
     """Same process, alternating calls, median of 5: MJX's loop against each chunked one (checked identical)."""
     from discount_jax.linesearch import DEFAULT_CHUNK, chunked_linesearch
 
-    variants = [(int(k), False) for k in args.chunk.split(",")]
-    variants += [(k, True) for k, _ in variants] if args.unroll else []
+    cap = int(args.ls_cap)
+    variants = [(int(k), False, False) for k in args.chunk.split(",")]
+    variants += [(k, True, False) for k, _, _ in variants] if args.unroll else []
+    variants += [(k, u, True) for k, u, _ in variants if k >= cap] if args.single_chunk_while else []
     with jax.numpy_rank_promotion("allow"):
         programs, compile_s = {"mjx_loop": program().lower(start, actions).compile()}, {}
-        for k, unroll in variants:
-            name = f"chunked_{k}" + ("_unrolled" if unroll else "")
+        for k, unroll, keep_while in variants:
+            name = f"chunked_{k}" + ("_unrolled" if unroll else "") + ("_while" if keep_while else "")
             t0 = time.perf_counter()
-            with chunked_linesearch(k, unroll):
+            with chunked_linesearch(k, unroll, keep_while):
                 programs[name] = program().lower(start, actions).compile()
             compile_s[name] = time.perf_counter() - t0
         if args.newton_unroll and iterations > 1:  # with one iteration MJX's solve has no loop

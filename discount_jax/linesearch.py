@@ -12,6 +12,8 @@ on an H100 (halfcheetah, 1050 envs, 2026-12-13) that took the step from 15.1 ms 
 rolled) to 8.9 ms, against 20.8 ms for MJX's loop; the loop's carry copies were most of the cost.
 Where the cap fits in one chunk (ant and humanoid: 4) a large batch has nothing to skip: humanoid at
 1050 envs took 2.54 ms against 2.47 for MJX's loop (same H100, same day), the `while`'s read-back.
+So since 2026-12-13 a cap that fits in one chunk runs as one unrolled `scan` with no `while` at all:
+MJX's loop, unrolled (BENCHMARKS.md has its timing once measured).
 """
 
 from __future__ import annotations
@@ -26,12 +28,16 @@ DEFAULT_CHUNK = 8  # make_env's default on the MJX tasks; 0: MJX's own loop
 
 
 def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: Any, max_iter: int, chunk: int,
-                            unroll: bool = True) -> Any:  # fmt: skip
+                            unroll: bool = True, single_chunk_while: bool = False) -> Any:  # fmt: skip
     """`body` while `cond`, at most `max_iter` times, checked for the whole batch every `chunk` steps.
 
     The chunks tile `max_iter` exactly (`max_iter // chunk` chunks of `chunk`, then one of the rest),
     because under `vmap` a step past the cap would still compute `body` (its `cond` is a `select`).
-    `unroll=False` keeps each chunk a rolled `scan` (same values; slower on the GPU, kept to measure it).
+    Where `max_iter <= chunk` there is one chunk and nothing to check before it but the first `cond`,
+    which a large batch almost never finds false for every env: that chunk runs as a plain `scan`
+    (MJX's loop, unrolled), without the `while` and its read-back; `single_chunk_while=True` keeps the
+    `while` there (same values, kept to measure it).  `unroll=False` keeps each chunk a rolled `scan`
+    (same values; slower on the GPU, kept to measure it).
     """
 
     def step(carry, _):
@@ -46,6 +52,8 @@ def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: An
         return lax.while_loop(lambda c: c[1] & (c[2] < end), run, carry)
 
     carry = (init_val, cond_fun(init_val), jnp.zeros((), jnp.int32))
+    if max_iter <= chunk and not single_chunk_while:
+        return lax.scan(step, carry, None, length=max_iter, unroll=max(max_iter, 1) if unroll else 1)[0][0]
     full, rest = divmod(max_iter, chunk)
     if full:
         carry = chunks(carry, chunk, full * chunk)
@@ -78,7 +86,7 @@ def resolve_chunk(chunk: int | None) -> int:
 
 
 @contextlib.contextmanager
-def chunked_linesearch(chunk: int | None, unroll: bool = True) -> Iterator[None]:
+def chunked_linesearch(chunk: int | None, unroll: bool = True, single_chunk_while: bool = False) -> Iterator[None]:
     """While tracing inside it, MJX's line search runs in chunks of `chunk` (None or 0: unchanged)."""
     if not chunk:
         yield
@@ -88,7 +96,7 @@ def chunked_linesearch(chunk: int | None, unroll: bool = True) -> Iterator[None]
     if not available():  # another MJX: its line search is not this loop
         raise RuntimeError("this mujoco-mjx has no solver._while_loop_scan; mjx_linesearch_chunk needs 3.17's")
     original = solver._while_loop_scan
-    solver._while_loop_scan = lambda c, b, v, n: chunked_while_loop_scan(c, b, v, n, chunk, unroll)
+    solver._while_loop_scan = lambda c, b, v, n: chunked_while_loop_scan(c, b, v, n, chunk, unroll, single_chunk_while)
     try:
         yield
     finally:

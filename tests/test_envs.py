@@ -205,7 +205,7 @@ def test_mujoco_branch_reproduces_step(cheetah_rollout):
 def test_chunked_line_search_loop_equals_mjx_loop_for_every_trip_count():
     # A toy search whose trip count differs per batch element (0 to over the cap): the chunked
     # loop must give MJX's `_while_loop_scan` result exactly, for chunks that do and do not divide the cap,
-    # rolled or unrolled.
+    # rolled or unrolled, and where one chunk holds the whole cap (a plain scan, or the `while` kept).
     from mujoco.mjx._src import solver
 
     targets = jnp.array([0, 1, 3, 7, 8, 20], jnp.int32)
@@ -217,8 +217,12 @@ def test_chunked_line_search_loop_equals_mjx_loop_for_every_trip_count():
 
     expected = jax.jit(jax.vmap(lambda t: search(solver._while_loop_scan, t)))(targets)
     np.testing.assert_array_equal(expected[0], [0, 1, 3, 7, 8, 8])  # capped at 8 iterations
-    for chunk, unroll in ((1, False), (3, False), (8, False), (50, False), (3, True)):
-        loop = lambda c, b, v, n: linesearch.chunked_while_loop_scan(c, b, v, n, chunk, unroll)  # noqa: E731
+    cases = ((1, False, False), (3, False, False), (3, True, False), (8, True, False), (50, False, False),
+             (8, True, True), (50, False, True))  # fmt: skip
+    for chunk, unroll, single_chunk_while in cases:
+        loop = lambda c, b, v, n: linesearch.chunked_while_loop_scan(  # noqa: E731
+            c, b, v, n, chunk, unroll, single_chunk_while
+        )
         got = jax.jit(jax.vmap(lambda t: search(loop, t)))(targets)
         for g, e in zip(got, expected):
             np.testing.assert_array_equal(g, e)
