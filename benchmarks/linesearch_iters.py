@@ -14,7 +14,7 @@ estimates by resampling for several batch sizes. With `--chunk K1,K2` it also ti
 `discount_jax.linesearch`'s chunked ones (same process, alternating calls, median of 5; `--single-chunk-while`
 adds, for a chunk that holds the whole cap, the `while` the library leaves out there); `--newton-unroll`
 adds the default line search with MJX's Newton loop (`solve`'s `while_loop`, at most `opt.iterations` trips)
-run as one unrolled chunk too — an experiment, not a library option. Runs on any device; prints and writes JSON.
+run as one unrolled chunk too, and as a rolled `scan` with no `while` — experiments, not library options. Runs on any device; prints and writes JSON.
 """
 
 from __future__ import annotations
@@ -127,9 +127,11 @@ class _Proxy:
 
 
 @contextlib.contextmanager
-def newton_unrolled(iterations: int):
-    """While tracing inside it, MJX's `solve` runs its Newton `while_loop` as one unrolled chunk of `iterations`.
+def newton_unrolled(iterations: int, keep_while: bool = True):
+    """While tracing inside it, MJX's `solve` runs its Newton `while_loop` as one chunk of `iterations`.
 
+    `keep_while`: one unrolled chunk inside a `while` (skipped where every env has converged); otherwise
+    a rolled `scan` of `iterations` `cond`s with no `while` (no read-back of the loop condition).
     `solve`'s loop condition already stops at `opt.iterations` trips, so a chunked loop capped there runs
     the same `body` calls on every env (same values). `solve` reaches `while_loop` through its module's
     `jax`, which is swapped for a proxy; nothing else in the solver module calls `jax.lax.while_loop`.
@@ -138,7 +140,7 @@ def newton_unrolled(iterations: int):
 
     from discount_jax.linesearch import chunked_while_loop_scan
 
-    loop = lambda c, b, v: chunked_while_loop_scan(c, b, v, iterations, iterations)  # noqa: E731
+    loop = lambda c, b, v: chunked_while_loop_scan(c, b, v, iterations, iterations, True, keep_while)  # noqa: E731
     original = solver.jax
     solver.jax = _Proxy(jax, lax=_Proxy(jax.lax, while_loop=loop))
     try:
@@ -168,6 +170,10 @@ def time_chunked(args, program, start, actions, iterations: int) -> dict:
             with chunked_linesearch(DEFAULT_CHUNK), newton_unrolled(iterations):
                 programs["default_newton_unrolled"] = program().lower(start, actions).compile()
             compile_s["default_newton_unrolled"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            with chunked_linesearch(DEFAULT_CHUNK), newton_unrolled(iterations, keep_while=False):
+                programs["default_newton_scan"] = program().lower(start, actions).compile()
+            compile_s["default_newton_scan"] = time.perf_counter() - t0
         # On a GPU MJX itself is not bitwise deterministic from call to call (mjx_loop against itself is the
         # baseline), so the difference is reported rather than asserted; the CPU test asserts equality.
         reference = programs["mjx_loop"](start, actions)

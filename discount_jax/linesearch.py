@@ -12,8 +12,7 @@ on an H100 (halfcheetah, 1050 envs, 2026-12-13) that took the step from 15.1 ms 
 rolled) to 8.9 ms, against 20.8 ms for MJX's loop; the loop's carry copies were most of the cost.
 Where the cap fits in one chunk (ant and humanoid: 4) a large batch has nothing to skip: humanoid at
 1050 envs took 2.54 ms against 2.47 for MJX's loop (same H100, same day), the `while`'s read-back.
-So since 2026-12-13 a cap that fits in one chunk runs as one unrolled `scan` with no `while` at all:
-MJX's loop, unrolled (BENCHMARKS.md has its timing once measured).
+So a cap that fits in one chunk keeps MJX's own loop (rolled, no `while`; see `chunked_while_loop_scan`).
 """
 
 from __future__ import annotations
@@ -34,10 +33,12 @@ def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: An
     The chunks tile `max_iter` exactly (`max_iter // chunk` chunks of `chunk`, then one of the rest),
     because under `vmap` a step past the cap would still compute `body` (its `cond` is a `select`).
     Where `max_iter <= chunk` there is one chunk and nothing to check before it but the first `cond`,
-    which a large batch almost never finds false for every env: that chunk runs as a plain `scan`
-    (MJX's loop, unrolled), without the `while` and its read-back; `single_chunk_while=True` keeps the
-    `while` there (same values, kept to measure it).  `unroll=False` keeps each chunk a rolled `scan`
-    (same values; slower on the GPU, kept to measure it).
+    which a large batch almost never finds false for every env: that chunk runs as MJX's own loop, a
+    rolled `scan` without the `while` and its read-back.  Not unrolled there: without a `while` around
+    it, XLA fuses an unrolled chunk with the code around it and the values move by float rounding (ant on
+    the CPU, 2 envs: 8e-8 after 12 steps), where a `while`, or a rolled `scan`, keeps them bit for bit.
+    `single_chunk_while=True` keeps the `while` there (same values, kept to measure it).
+    `unroll=False` keeps each chunk a rolled `scan` (same values; slower on the GPU, kept to measure it).
     """
 
     def step(carry, _):
@@ -53,7 +54,7 @@ def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: An
 
     carry = (init_val, cond_fun(init_val), jnp.zeros((), jnp.int32))
     if max_iter <= chunk and not single_chunk_while:
-        return lax.scan(step, carry, None, length=max_iter, unroll=max(max_iter, 1) if unroll else 1)[0][0]
+        return lax.scan(step, carry, None, length=max_iter)[0][0]
     full, rest = divmod(max_iter, chunk)
     if full:
         carry = chunks(carry, chunk, full * chunk)
