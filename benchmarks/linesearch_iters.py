@@ -140,7 +140,11 @@ def newton_unrolled(iterations: int, keep_while: bool = True):
 
     from discount_jax.linesearch import chunked_while_loop_scan
 
-    loop = lambda c, b, v: chunked_while_loop_scan(c, b, v, iterations, iterations, True, keep_while)  # noqa: E731
+    if keep_while:
+        loop = lambda c, b, v: chunked_while_loop_scan(c, b, v, iterations, iterations)  # noqa: E731
+    else:  # the line search's loop as this context finds it: MJX's, or the library's (MJX's for a cap <= chunk)
+        scan = solver._while_loop_scan
+        loop = lambda c, b, v: scan(c, b, v, iterations)  # noqa: E731
     original = solver.jax
     solver.jax = _Proxy(jax, lax=_Proxy(jax.lax, while_loop=loop))
     try:

@@ -12,7 +12,7 @@ on an H100 (halfcheetah, 1050 envs, 2026-12-13) that took the step from 15.1 ms 
 rolled) to 8.9 ms, against 20.8 ms for MJX's loop; the loop's carry copies were most of the cost.
 Where the cap fits in one chunk (ant and humanoid: 4) a large batch has nothing to skip: humanoid at
 1050 envs took 2.54 ms against 2.47 for MJX's loop (same H100, same day), the `while`'s read-back.
-So a cap that fits in one chunk keeps MJX's own loop (rolled, no `while`; see `chunked_while_loop_scan`).
+So a cap that fits in one chunk keeps MJX's own loop (no `while`; `chunked_linesearch`).
 """
 
 from __future__ import annotations
@@ -27,17 +27,11 @@ DEFAULT_CHUNK = 8  # make_env's default on the MJX tasks; 0: MJX's own loop
 
 
 def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: Any, max_iter: int, chunk: int,
-                            unroll: bool = True, single_chunk_while: bool = False) -> Any:  # fmt: skip
+                            unroll: bool = True) -> Any:  # fmt: skip
     """`body` while `cond`, at most `max_iter` times, checked for the whole batch every `chunk` steps.
 
     The chunks tile `max_iter` exactly (`max_iter // chunk` chunks of `chunk`, then one of the rest),
     because under `vmap` a step past the cap would still compute `body` (its `cond` is a `select`).
-    Where `max_iter <= chunk` there is one chunk and nothing to check before it but the first `cond`,
-    which a large batch almost never finds false for every env: that chunk runs as MJX's own loop, a
-    rolled `scan` without the `while` and its read-back.  Not unrolled there: without a `while` around
-    it, XLA fuses an unrolled chunk with the code around it and the values move by float rounding (ant on
-    the CPU, 2 envs: 8e-8 after 12 steps), where a `while`, or a rolled `scan`, keeps them bit for bit.
-    `single_chunk_while=True` keeps the `while` there (same values, kept to measure it).
     `unroll=False` keeps each chunk a rolled `scan` (same values; slower on the GPU, kept to measure it).
     """
 
@@ -53,8 +47,6 @@ def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: An
         return lax.while_loop(lambda c: c[1] & (c[2] < end), run, carry)
 
     carry = (init_val, cond_fun(init_val), jnp.zeros((), jnp.int32))
-    if max_iter <= chunk and not single_chunk_while:
-        return lax.scan(step, carry, None, length=max_iter)[0][0]
     full, rest = divmod(max_iter, chunk)
     if full:
         carry = chunks(carry, chunk, full * chunk)
@@ -88,7 +80,14 @@ def resolve_chunk(chunk: int | None) -> int:
 
 @contextlib.contextmanager
 def chunked_linesearch(chunk: int | None, unroll: bool = True, single_chunk_while: bool = False) -> Iterator[None]:
-    """While tracing inside it, MJX's line search runs in chunks of `chunk` (None or 0: unchanged)."""
+    """While tracing inside it, MJX's line search runs in chunks of `chunk` (None or 0: unchanged).
+
+    A cap of at most `chunk` (ant, humanoid: 4) keeps MJX's own loop: one chunk has nothing to skip at a
+    large batch but would add the `while`'s read-back (module doc).  `single_chunk_while=True` runs that
+    cap as one chunk in a `while` too (same values, kept to measure it).  An unrolled chunk without the
+    `while` is not offered: XLA fused it with the code around it and ant's q moved by float rounding
+    (8e-8 after 12 steps, 2 envs, CPU), where a `while` or a rolled `scan` keeps the values bit for bit.
+    """
     if not chunk:
         yield
         return
@@ -97,7 +96,13 @@ def chunked_linesearch(chunk: int | None, unroll: bool = True, single_chunk_whil
     if not available():  # another MJX: its line search is not this loop
         raise RuntimeError("this mujoco-mjx has no solver._while_loop_scan; mjx_linesearch_chunk needs 3.17's")
     original = solver._while_loop_scan
-    solver._while_loop_scan = lambda c, b, v, n: chunked_while_loop_scan(c, b, v, n, chunk, unroll, single_chunk_while)
+
+    def loop(cond_fun: Callable, body_fun: Callable, init_val: Any, max_iter: int) -> Any:
+        if max_iter <= chunk and not single_chunk_while:
+            return original(cond_fun, body_fun, init_val, max_iter)
+        return chunked_while_loop_scan(cond_fun, body_fun, init_val, max_iter, chunk, unroll)
+
+    solver._while_loop_scan = loop
     try:
         yield
     finally:
