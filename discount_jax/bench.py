@@ -137,6 +137,12 @@ def _keys(runs: int, seed: int = 0) -> jax.Array:
 # ------------------------------------------------------------------ the programs
 
 
+def runs_chunked_linesearch(task: Any) -> bool:
+    """Whether `task`'s line search runs in chunks (else it is MJX's own loop: chunks off, or a cap <= chunk)."""
+    chunk = getattr(task, "linesearch_chunk", 0)
+    return bool(chunk) and int(task.brax_env.sys.opt.ls_iterations) > chunk
+
+
 class TaskPrograms:
     """The benchmark's programs of one task for any R <= `max_runs`.
 
@@ -168,7 +174,8 @@ class TaskPrograms:
     def programs(self, runs: int, full: bool) -> dict[str, tuple[Any, tuple]]:
         """(a) raw step, (a') our step, (c) rollout and learner phases, (d, e) the full iteration if `full`.
 
-        With our line search on (the default), (a0) `mjx_loop` is the raw step with MJX's own loop.
+        With our line search on (the default), (a0) `mjx_loop` is the raw step with MJX's own loop, except
+        where the task's cap fits in one chunk (ant, humanoid): there (a) already runs MJX's loop.
         """
         env, head = self.env, lambda tree: jax.tree.map(lambda x: x[:runs], tree)  # noqa: E731
         actions = jax.random.uniform(jax.random.PRNGKey(1), (self.steps, runs, env.action_size), minval=-1.0,
@@ -193,7 +200,7 @@ class TaskPrograms:
             "rollout": (jax.jit(jax.vmap(self.short_trainer.rollout)).lower(state, hp), (state, hp)),
             "learn": (jax.jit(jax.vmap(self.trainer.learn)).lower(*learn_args), learn_args),
         }
-        if getattr(env.task, "linesearch_chunk", 0):
+        if runs_chunked_linesearch(env.task):
             programs["mjx_loop"] = (jax.jit(mjx_loop).lower(sim, actions), (sim, actions))
         if full:
             iteration = jax.jit(jax.vmap(lambda s, h: self.trainer.run_iterations(s, h, 1)))
@@ -478,7 +485,8 @@ def _linesearch_note(chunk: Any) -> str:
         return " MJX's own line-search loop (`--mjx-linesearch-chunk 0`) in our programs and the raw limit."
     chunk = linesearch.DEFAULT_CHUNK if chunk is None else chunk
     return (f" MJX's line search in unrolled chunks of {chunk} that stop when the whole batch is done (same values)"
-            " in our programs and the raw limit; Brax's own trainer (f) keeps MJX's loop.")
+            f" in our programs and the raw limit, where its cap is above {chunk} (a cap of at most {chunk}, ant's and"
+            " humanoid's 4, keeps MJX's loop, so those tasks have no (a0)); Brax's own trainer (f) keeps MJX's loop.")
 
 
 def render_markdown(report: dict[str, Any]) -> str:

@@ -3,6 +3,7 @@
 import dataclasses
 import gzip
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -106,6 +107,16 @@ def test_the_deadline_covers_tracing_and_one_run_count_gives_no_projection(monke
     assert "Not timed (deadline): probe R = 2: env, learn, raw, rollout" in bench.render_markdown(cut)
     rows = [dict(task="halfcheetah", runs=150, rollout_ms_per_step=10.0, learn_s=0.0)]
     assert bench.project_paper(rows) == {}  # no slope from one R: refuse rather than price 1080 runs as 150
+
+
+def test_mjx_own_loop_program_only_where_the_line_search_runs_in_chunks():
+    # Ant's and humanoid's cap of 4 fits in one chunk of 8 and keeps MJX's loop: (a0) would be (a) again.
+    task = lambda chunk, cap: SimpleNamespace(  # noqa: E731
+        linesearch_chunk=chunk, brax_env=SimpleNamespace(sys=SimpleNamespace(opt=SimpleNamespace(ls_iterations=cap)))
+    )
+    assert bench.runs_chunked_linesearch(task(8, 50)) and bench.runs_chunked_linesearch(task(8, 9))
+    assert not bench.runs_chunked_linesearch(task(8, 4)) and not bench.runs_chunked_linesearch(task(8, 8))
+    assert not bench.runs_chunked_linesearch(task(0, 50)) and not bench.runs_chunked_linesearch(object())
 
 
 def test_mjx_tasks_get_the_mjx_own_loop_program_beside_the_raw_step():
