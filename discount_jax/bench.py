@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from discount_jax import cli
 from discount_jax import config as cfg
@@ -237,11 +238,26 @@ def ours_at_brax_config(task: str, brax: BraxConfig, backend: str, reps: int,
     return {"steps_per_s": brax.steps_per_iteration / seconds, "iteration_s": seconds, "compile_s": compile_s}
 
 
-def brax_ppo(task: str, brax: BraxConfig, backend: str) -> dict[str, Any]:
-    """Brax's own PPO (`brax.training.agents.ppo.train`), two timed training epochs of one iteration each.
+BRAX_EPOCHS = 3  # Brax's first training epoch compiles; the steady state is the median of the others
 
-    Networks are 64-64 like ours.  On jax >= 0.11, where `jax.device_put_replicated`
-    is gone, it is shimmed with `jax.device_put` of the stacked value (one device).
+
+def replicate_for_pmap(x: Any, devices: list) -> Any:
+    """`jax.device_put_replicated` (gone in jax 0.11): `x` stacked once per device, sharded as pmap shards.
+
+    The sharding matters: with the stack on one device (`SingleDeviceSharding`) Brax's pmapped training
+    epoch compiled twice, once for these inputs and again for its own outputs (`NamedSharding` over the
+    pmap axis "i"), and the second compile landed in the timed epoch (seen on this CPU, 2026-12-13).
+    """
+    sharding = NamedSharding(Mesh(np.array(devices), ("i",)), PartitionSpec("i"))
+    return jax.device_put(jax.tree.map(lambda a: jnp.stack([a] * len(devices)), x), sharding)
+
+
+def brax_ppo(task: str, brax: BraxConfig, backend: str) -> dict[str, Any]:
+    """Brax's own PPO (`brax.training.agents.ppo.train`), `BRAX_EPOCHS` training epochs of one iteration each.
+
+    Networks are 64-64 like ours.  Steps/s is the median of Brax's own `training/sps` over the epochs after
+    the first (which includes compilation); every epoch's is returned, so a recompile would show.  On jax
+    >= 0.11, where `jax.device_put_replicated` is gone, it is shimmed by `replicate_for_pmap`.
     """
     import functools
 
@@ -251,28 +267,29 @@ def brax_ppo(task: str, brax: BraxConfig, backend: str) -> dict[str, Any]:
 
     shimmed = not hasattr(jax, "device_put_replicated")
     if shimmed:
-        def device_put_replicated(x, devices):  # noqa: ANN001 - Brax's call signature
-            return jax.device_put(jax.tree.map(lambda a: jnp.stack([a] * len(devices)), x), devices[0])
-
-        jax.device_put_replicated = device_put_replicated
+        jax.device_put_replicated = replicate_for_pmap
     reports = []
     network = functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=(64, 64),
                                 value_hidden_layer_sizes=(64, 64))  # fmt: skip
     start = time.perf_counter()
-    with jax.numpy_rank_promotion("allow"):
-        ppo.train(
-            environment=brax_envs.get_environment(task, backend=backend),
-            num_timesteps=2 * brax.steps_per_iteration, num_evals=3, run_evals=False, episode_length=1000,
-            num_envs=brax.num_envs, unroll_length=brax.unroll_length, batch_size=brax.batch_size,
-            num_minibatches=brax.num_minibatches, num_updates_per_batch=brax.updates_per_batch,
-            discounting=brax.discounting, gae_lambda=brax.gae_lambda, normalize_observations=True,
-            network_factory=network, progress_fn=lambda step, metrics: reports.append(dict(metrics)), seed=0,
-        )  # fmt: skip
+    try:
+        with jax.numpy_rank_promotion("allow"):
+            ppo.train(
+                environment=brax_envs.get_environment(task, backend=backend),
+                num_timesteps=BRAX_EPOCHS * brax.steps_per_iteration, num_evals=BRAX_EPOCHS + 1, run_evals=False,
+                episode_length=1000, num_envs=brax.num_envs, unroll_length=brax.unroll_length,
+                batch_size=brax.batch_size, num_minibatches=brax.num_minibatches,
+                num_updates_per_batch=brax.updates_per_batch, discounting=brax.discounting,
+                gae_lambda=brax.gae_lambda, normalize_observations=True, network_factory=network,
+                progress_fn=lambda step, metrics: reports.append(dict(metrics)), seed=0,
+            )  # fmt: skip
+    finally:
+        if shimmed:
+            del jax.device_put_replicated
     total_s = time.perf_counter() - start
     sps = [float(r["training/sps"]) for r in reports if "training/sps" in r]
-    # The first epoch includes compilation; the last is steady state.
-    return {"steps_per_s": sps[-1] if sps else float("nan"), "epochs_timed": len(sps), "total_s": total_s,
-            "shim_device_put_replicated": shimmed}  # fmt: skip
+    return {"steps_per_s": float(np.median(sps[1:])) if len(sps) > 1 else float("nan"), "epoch_steps_per_s": sps,
+            "epochs_timed": len(sps), "total_s": total_s, "shim_device_put_replicated": shimmed}  # fmt: skip
 
 
 # ------------------------------------------------------------------ the benchmark
@@ -489,6 +506,13 @@ def _linesearch_note(chunk: Any) -> str:
             " humanoid's 4, keeps MJX's loop, so those tasks have no (a0)); Brax's own trainer (f) keeps MJX's loop.")
 
 
+def _epochs_note(epochs: list[float] | None) -> str:
+    if not epochs:
+        return ""
+    return (f" (Brax's own steps/s by training epoch: {', '.join(f'{x:,.0f}' for x in epochs)}; the first compiles,"
+            " the median of the others is the rate)")
+
+
 def render_markdown(report: dict[str, Any]) -> str:
     dev = report["device"]
     v = report["versions"]
@@ -528,6 +552,7 @@ def render_markdown(report: dict[str, Any]) -> str:
             f"{b['num_minibatches']} minibatches, {b['updates_per_batch']} updates per batch): ours "
             f"{b['ours']['steps_per_s']:,.0f} steps/s, Brax {brax_sps:,.0f} steps/s"
             + (f", ours/Brax {b['ours_over_brax']:.2f}" if "ours_over_brax" in b else f" ({b['brax'].get('error')})")
+            + _epochs_note(b["brax"].get("epoch_steps_per_s"))
         )
     p = report.get("projection")
     if p:

@@ -5,6 +5,8 @@ import gzip
 import json
 from types import SimpleNamespace
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -128,3 +130,27 @@ def test_mjx_tasks_get_the_mjx_own_loop_program_beside_the_raw_step():
     raw, mjx_loop = (programs[name][0].as_text() for name in ("raw", "mjx_loop"))
     assert "dense<48>" in raw and "dense<48>" not in mjx_loop
     assert raw.count("stablehlo.while") == mjx_loop.count("stablehlo.while") + 1  # one scan -> two chunk loops
+
+
+def test_brax_shim_replicates_as_pmap_shards_so_the_second_epoch_does_not_recompile():
+    # Brax's trainer pmaps its training epoch over axis "i" and feeds it its own outputs. The old shim (the
+    # stack on one device) made the second call compile again (it did, in the timed epoch); this one does not.
+    compiles: list = []
+
+    def listen(name, _duration, **_):
+        if "backend_compile" in name:
+            compiles.append(name)
+
+    epoch = jax.pmap(lambda t: jax.tree.map(lambda a: a * 2 + 1, t), axis_name="i")
+    devices = jax.local_devices()
+    tree = {"w": jnp.ones((3, 2)), "n": jnp.zeros((), jnp.int32)}
+    one_device = jax.device_put(jax.tree.map(lambda a: jnp.stack([a] * len(devices)), tree), devices[0])
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        for start, recompiles in ((one_device, 1), (bench.replicate_for_pmap(tree, devices), 0)):
+            out = epoch(start)
+            compiles.clear()
+            np.testing.assert_array_equal(epoch(out)["w"], np.full((len(devices), 3, 2), 7.0))
+            assert len(compiles) == recompiles
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
