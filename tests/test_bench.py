@@ -154,3 +154,14 @@ def test_brax_shim_replicates_as_pmap_shards_so_the_second_epoch_does_not_recomp
             assert len(compiles) == recompiles
     finally:
         jax.monitoring.unregister_event_duration_listener(listen)
+
+
+def test_brax_ppo_runs_three_epochs_and_takes_the_warm_ones():
+    # Brax's own trainer on Brax's test task `fast` (no physics), at a tiny configuration: three epochs, the rate
+    # is the median of the two after the compiling one, and the shim is gone afterwards.
+    tiny = bench.BraxConfig(num_envs=4, unroll_length=4, batch_size=4, num_minibatches=2, updates_per_batch=1)
+    had_it = hasattr(jax, "device_put_replicated")
+    got = bench.brax_ppo("fast", tiny, "mjx")
+    assert got["epochs_timed"] == bench.BRAX_EPOCHS == 3
+    assert got["steps_per_s"] == pytest.approx(float(np.median(got["epoch_steps_per_s"][1:])))
+    assert got["shim_device_put_replicated"] == (not had_it) and hasattr(jax, "device_put_replicated") == had_it
