@@ -14,7 +14,8 @@ estimates by resampling for several batch sizes. With `--chunk K1,K2` it also ti
 `discount_jax.linesearch`'s chunked ones (same process, alternating calls, median of 5; `--single-chunk-while`
 adds, for a chunk that holds the whole cap, the `while` the library leaves out there); `--newton-unroll`
 adds the default line search with MJX's Newton loop (`solve`'s `while_loop`, at most `opt.iterations` trips)
-run as one unrolled chunk too, and as a rolled `scan` with no `while` — experiments, not library options. Runs on any device; prints and writes JSON.
+run as one unrolled chunk too, and as a rolled `scan` with no `while` — experiments, not library options.
+Runs on any device; prints and writes JSON.
 """
 
 from __future__ import annotations
@@ -99,8 +100,8 @@ def main() -> None:
         finally:
             solver._while_loop_scan = original
     iterations = int(env.sys.opt.iterations)
-    args.ls_cap = int(env.sys.opt.ls_iterations)
-    timing = time_chunked(args, program, start, actions, iterations) if args.chunk else {}
+    cap = int(env.sys.opt.ls_iterations)
+    timing = time_chunked(args, program, start, actions, iterations, cap) if args.chunk else {}
     result = {
         "task": args.task, "envs": args.envs, "steps": args.steps, "device": jax.devices()[0].device_kind,
         "date": datetime.date.today().isoformat(), "jax": jax.__version__,
@@ -153,14 +154,13 @@ def newton_unrolled(iterations: int, keep_while: bool = True):
         solver.jax = original
 
 
-def time_chunked(args, program, start, actions, iterations: int) -> dict:
+def time_chunked(args, program, start, actions, iterations: int, cap: int) -> dict:
     """Same process, alternating calls, median of 5: MJX's loop against each chunked one (checked identical)."""
-    from discount_jax.linesearch import DEFAULT_CHUNK, chunked_linesearch
+    from discount_jax.linesearch import DEFAULT_CHUNK, chunked_linesearch, runs_in_chunks
 
-    cap = int(args.ls_cap)
     variants = [(int(k), False, False) for k in args.chunk.split(",")]
     variants += [(k, True, False) for k, _, _ in variants] if args.unroll else []
-    variants += [(k, u, True) for k, u, _ in variants if k >= cap] if args.single_chunk_while else []
+    variants += [(k, u, True) for k, u, _ in variants if not runs_in_chunks(cap, k)] if args.single_chunk_while else []
     with jax.numpy_rank_promotion("allow"):
         programs, compile_s = {"mjx_loop": program().lower(start, actions).compile()}, {}
         for k, unroll, keep_while in variants:

@@ -141,7 +141,7 @@ def _keys(runs: int, seed: int = 0) -> jax.Array:
 def runs_chunked_linesearch(task: Any) -> bool:
     """Whether `task`'s line search runs in chunks (else it is MJX's own loop: chunks off, or a cap <= chunk)."""
     chunk = getattr(task, "linesearch_chunk", 0)
-    return bool(chunk) and int(task.brax_env.sys.opt.ls_iterations) > chunk
+    return bool(chunk) and linesearch.runs_in_chunks(int(task.brax_env.sys.opt.ls_iterations), chunk)
 
 
 class TaskPrograms:

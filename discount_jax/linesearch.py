@@ -78,6 +78,11 @@ def resolve_chunk(chunk: int | None) -> int:
     return chunk
 
 
+def runs_in_chunks(max_iter: int, chunk: int | None) -> bool:
+    """Whether `chunked_linesearch(chunk)` runs a cap of `max_iter` in chunks (else: MJX's own loop)."""
+    return bool(chunk) and max_iter > chunk
+
+
 @contextlib.contextmanager
 def chunked_linesearch(chunk: int | None, unroll: bool = True, single_chunk_while: bool = False) -> Iterator[None]:
     """While tracing inside it, MJX's line search runs in chunks of `chunk` (None or 0: unchanged).
@@ -98,7 +103,7 @@ def chunked_linesearch(chunk: int | None, unroll: bool = True, single_chunk_whil
     original = solver._while_loop_scan
 
     def loop(cond_fun: Callable, body_fun: Callable, init_val: Any, max_iter: int) -> Any:
-        if max_iter <= chunk and not single_chunk_while:
+        if not (single_chunk_while or runs_in_chunks(max_iter, chunk)):
             return original(cond_fun, body_fun, init_val, max_iter)
         return chunked_while_loop_scan(cond_fun, body_fun, init_val, max_iter, chunk, unroll)
 
