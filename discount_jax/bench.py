@@ -44,7 +44,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from discount_jax import cli
 from discount_jax import config as cfg
-from discount_jax import envs, experiment as exp_mod, linesearch, results
+from discount_jax import envs, experiment as exp_mod, linesearch, merge, results, sweep
 from discount_jax.sweep import static_for
 from discount_jax.train import make_trainer
 
@@ -447,6 +447,26 @@ def stage_runs(experiment: exp_mod.Experiment, scale: exp_mod.Scale) -> dict[str
     return {"search": cells * len(scale.lr_grid) * scale.search_seeds, "final": cells * scale.seeds}
 
 
+def _rates(rows: list[dict[str, Any]]) -> dict[str, dict[str, list]]:
+    """Per measured task, the (R, seconds) points of a rollout step and of one learning phase."""
+    rates: dict[str, dict[str, list]] = {}
+    for row in rows:
+        rates.setdefault(row["task"], {"step": [], "learn": []})
+        rates[row["task"]]["step"].append((row["runs"], row["rollout_ms_per_step"] / 1e3))
+        rates[row["task"]]["learn"].append((row["runs"], row["learn_s"]))
+    # One R per task gives no slope: a 1080-run program would be priced as the measured R.
+    return {task: r for task, r in rates.items() if len({runs for runs, _ in r["step"]}) >= 2}
+
+
+def _program_hours(rates, task: str, runs: int, n_max: int, scale: exp_mod.Scale) -> float:
+    """One program alone: iterations x (rollout_length x step at R (1 + N_max) + learn at R), in hours."""
+    measured = task if task in rates else PROXY.get(task)
+    measured = measured if measured in rates else next(iter(rates))
+    step = _interpolate(rates[measured]["step"], runs * (1 + n_max))
+    learn = _interpolate(rates[measured]["learn"], runs)
+    return scale.total_steps // scale.rollout_length * (scale.rollout_length * step + learn) / 3600
+
+
 def project_paper(rows: list[dict[str, Any]], scale_name: str = "paper") -> dict[str, Any]:
     """GPU-hours of every figure of SPEC §6 at `scale`, each (task, stage) one program run alone.
 
@@ -454,36 +474,60 @@ def project_paper(rows: list[dict[str, Any]], scale_name: str = "paper") -> dict
     with TD-Ex's branch successors priced as an env batch of `R x (1 + N_max)`.
     Tasks need rows at two or more R.  Known approximations: FHTD's `h_max` critic
     heads (1024 for parameterisation 2) are priced as one head; one env per run.
+    `merged` prices `discount-jax sweep all` (`merged_programs`) the same way.
     """
     scale = exp_mod.get_scale(scale_name)
-    rates: dict[str, dict[str, list]] = {}
-    for row in rows:
-        rates.setdefault(row["task"], {"step": [], "learn": []})
-        rates[row["task"]]["step"].append((row["runs"], row["rollout_ms_per_step"] / 1e3))
-        rates[row["task"]]["learn"].append((row["runs"], row["learn_s"]))
-    # One R per task gives no slope: a 1080-run program would be priced as the measured R.
-    rates = {task: r for task, r in rates.items() if len({runs for runs, _ in r["step"]}) >= 2}
+    rates = _rates(rows)
     if not rates:
         return {}
-    iterations = scale.total_steps // scale.rollout_length
     figures, total_h, longest = [], 0.0, 0.0
     for name in exp_mod.available_experiments():
         experiment = exp_mod.load_experiment(name)
         hours = 0.0
         for task in experiment.tasks_at(scale_name):
-            measured = task if task in rates else PROXY.get(task)
-            measured = measured if measured in rates else next(iter(rates))
             static = static_for(experiment, scale, task)
             for stage, runs in stage_runs(experiment, scale).items():
-                env_batch = runs * (1 + static.n_max)
-                step = _interpolate(rates[measured]["step"], env_batch)
-                seconds = iterations * (scale.rollout_length * step + _interpolate(rates[measured]["learn"], runs))
-                hours += seconds / 3600
-                longest = max(longest, seconds / 3600)
+                program = _program_hours(rates, task, runs, static.n_max, scale)
+                hours += program
+                longest = max(longest, program)
         figures.append({"experiment": name, "gpu_hours": hours})
         total_h += hours
-    return {"scale": scale_name, "iterations": iterations, "figures": figures, "total_gpu_hours": total_h,
-            "longest_program_hours": longest, "measured_tasks": sorted(rates), "proxies": PROXY}  # fmt: skip
+    programs = merged_programs(scale_name)
+    for program in programs:
+        program["gpu_hours"] = _program_hours(rates, program["task"], program["runs"], program["n_max"], scale)
+    merged = {"programs": programs, "total_gpu_hours": sum(p["gpu_hours"] for p in programs),
+              "longest_program_hours": max(p["gpu_hours"] for p in programs)}  # fmt: skip
+    return {"scale": scale_name, "iterations": scale.total_steps // scale.rollout_length, "figures": figures,
+            "total_gpu_hours": total_h, "longest_program_hours": longest, "merged": merged,
+            "measured_tasks": sorted(rates), "proxies": PROXY}  # fmt: skip
+
+
+def merged_programs(scale_name: str) -> list[dict[str, Any]]:
+    """The programs of `discount-jax sweep all` at a scale: per (task, stage, shapes), its distinct runs.
+
+    A final stage's learning rates are chosen by its search, so they are not known here:
+    a configuration two experiments share is counted once per selection metric (experiments
+    that select by the same metric from the same search runs choose the same rates).
+    """
+    scale = exp_mod.get_scale(scale_name)
+    experiments = [exp_mod.load_experiment(n) for n in exp_mod.available_experiments()]
+    programs = []
+    for task in dict.fromkeys(t for e in experiments for t in e.tasks_at(scale_name)):
+        members = [e for e in experiments if task in e.tasks_at(scale_name)]
+        for stage in sweep.STAGES:
+            plans = {}
+            for e in members:
+                lr = {(c.label, f): scale.lr_grid[0] for c in e.configs for f in e.flips}  # one stand-in choice
+                plans[e.name] = sweep.plan_stage(e, scale, task, stage, None if stage == "search" else lr)
+            for static, group in merge.by_shapes(plans).items():
+                by_selection: dict[str, dict] = {}
+                for name, plan in group.items():
+                    key = "" if stage == "search" else exp_mod.load_experiment(name).selection
+                    by_selection.setdefault(key, {})[name] = plan
+                runs = sum(len(merge.merge_plans(g)[0].runs) for g in by_selection.values())
+                programs.append({"program": merge.program_name(task, stage, static), "task": task, "stage": stage,
+                                 "runs": runs, "n_max": static.n_max, "experiments": sorted(group)})  # fmt: skip
+    return programs
 
 
 # ------------------------------------------------------------------ report
@@ -562,6 +606,10 @@ def render_markdown(report: dict[str, Any]) -> str:
         lines += [f"| {f['experiment']} | {f['gpu_hours']:,.1f} |" for f in p["figures"]]
         lines.append(f"| **total** | **{p['total_gpu_hours']:,.1f}** |")
         lines.append(f"\nLongest single program: {p['longest_program_hours']:,.1f} h.")
+        m = p["merged"]
+        lines.append(f"\n`discount-jax sweep all` (each task's plans of equal shapes in one program, each shared run "
+                     f"once): {len(m['programs'])} programs, **{m['total_gpu_hours']:,.1f}** GPU-hours, the longest "
+                     f"{m['longest_program_hours']:,.1f} h.")
     return "\n".join(lines) + "\n"
 
 

@@ -14,6 +14,11 @@ and an orbax checkpoint every few chunks); `resume=True` continues a killed
 sweep from its last checkpoint and gives the same results as an uninterrupted
 run.  The run axis is sharded over all devices (`jax.sharding`), padded to a
 multiple of the device count with copies of run 0 that are dropped.
+
+`run_sweeps` (`discount-jax sweep A,B,...` or `sweep all`) runs several
+experiments in shared programs: per task and stage, the plans of equal shapes
+are one program and a run two experiments share runs once (`merge`); each
+experiment's outputs are written as `run_sweep` writes them, in `OUT/NAME/`.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import json
 import shutil
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -33,7 +38,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from discount_jax import cli
 from discount_jax import config as cfg
-from discount_jax import envs, experiment as exp_mod, results
+from discount_jax import envs, experiment as exp_mod, merge, results
 from discount_jax.train import make_trainer
 
 STAGES = ("search", "final")
@@ -308,31 +313,101 @@ def run_sweep(
     that stage (after its checkpoint): a kill, for tests of `resume`.
     """
     scale = scale or exp_mod.get_scale(scale_name)
-    tasks = experiment.tasks_at(scale_name)
     out = Path(out)
-    identity = {"experiment": experiment.name, "scale": scale_name, "scale_values": dataclasses.asdict(scale)}
+    identity = _identity([experiment], scale_name, scale)
     _prepare(out, identity, resume=resume, force=force)
-    main = jax.process_index() == 0
     started = time.perf_counter()
-    tables, chosen_tables, timings = [], [], {}
+    done = _run_programs([experiment], scale_name, scale, out, resume, progress, stop_after, merged=False)
+    return _write_experiment(out, experiment, identity, done[experiment.name], started, plot)
+
+
+def run_sweeps(
+    experiments: Sequence[exp_mod.Experiment],
+    scale_name: str,
+    out: Path,
+    *,
+    scale: exp_mod.Scale | None = None,
+    resume: bool = False,
+    force: bool = False,
+    progress: bool = True,
+    stop_after: tuple[str, int] | None = None,
+    plot: bool = True,
+) -> dict[str, pd.DataFrame]:
+    """Several experiments' sweeps in shared programs (`merge`); each one's outputs in `out/NAME/`.
+
+    Per task and stage, the experiments' plans of equal shapes run as one program
+    (`TASK-STAGE-hH-nN[-flip]`, the name `stop_after` takes), each shared run once;
+    each experiment still chooses its own learning rates from its own search runs.
+    """
+    names = [e.name for e in experiments]
+    if len(set(names)) != len(names) or not names:
+        raise ValueError(f"run_sweeps needs distinct experiments, got {names}")
+    scale = scale or exp_mod.get_scale(scale_name)
+    out = Path(out)
+    identity = _identity(experiments, scale_name, scale)
+    _prepare(out, identity, resume=resume, force=force)
+    started = time.perf_counter()
+    done = _run_programs(experiments, scale_name, scale, out, resume, progress, stop_after, merged=True)
+    tables = {}
+    for e in experiments:
+        merged_with = [n for n in names if n != e.name]
+        tables[e.name] = _write_experiment(out / e.name, e, {**identity, "experiment": e.name,
+                                           "merged_with": merged_with}, done[e.name], started, plot)  # fmt: skip
+    return tables
+
+
+def _identity(experiments, scale_name: str, scale: exp_mod.Scale) -> dict:
+    names = ",".join(e.name for e in experiments)
+    return {"experiment": names, "scale": scale_name, "scale_values": dataclasses.asdict(scale)}
+
+
+@dataclasses.dataclass
+class _Done:
+    """One experiment's share of a sweep's programs."""
+
+    tables: list = dataclasses.field(default_factory=list)  # its search and final tables, per task
+    chosen: list = dataclasses.field(default_factory=list)  # its chosen learning rates, per task
+    stages: dict = dataclasses.field(default_factory=dict)  # program name -> timing, of the programs it ran in
+
+
+def _run_programs(experiments, scale_name, scale, out, resume, progress, stop_after, *, merged) -> dict[str, _Done]:
+    """Per task: every search program, the learning-rate choice, every final program."""
+    done = {e.name: _Done() for e in experiments}
+    tasks = list(dict.fromkeys(t for e in experiments for t in e.tasks_at(scale_name)))
     for task in tasks:
-        search = _stage(experiment, scale, task, "search", None, out, resume, progress, stop_after, timings)
-        chosen = choose_learning_rates(search, experiment.selection)
-        chosen.insert(0, "task", task)
-        lookup = {(r.config, bool(r.flip)): (r.lr_actor, r.critic_lr_ratio) for r in chosen.itertuples()}
-        final = _stage(experiment, scale, task, "final", lookup, out, resume, progress, stop_after, timings)
-        tables += [search, final]
-        chosen_tables.append(chosen)
-    table = pd.concat(tables, ignore_index=True)
+        members = [e for e in experiments if task in e.tasks_at(scale_name)]
+        chosen: dict[str, dict | None] = {e.name: None for e in members}
+        for stage in STAGES:
+            plans = {e.name: plan_stage(e, scale, task, stage, chosen[e.name]) for e in members}
+            for static, group in merge.by_shapes(plans).items():
+                program, where = merge.merge_plans(group)
+                name = merge.program_name(task, stage, static) if merged else f"{task}-{stage}"
+                table, timing = _stage(program, name, scale, out, resume, progress, stop_after)
+                for e_name, plan in group.items():
+                    done[e_name].tables.append(merge.split_table(table, plan.runs, where[e_name]))
+                    done[e_name].stages[name] = timing
+            if stage == "search":
+                for e in members:
+                    search = done[e.name].tables[-1]
+                    best = choose_learning_rates(search, e.selection)
+                    best.insert(0, "task", task)
+                    done[e.name].chosen.append(best)
+                    chosen[e.name] = {(r.config, bool(r.flip)): (r.lr_actor, r.critic_lr_ratio) for r in best.itertuples()}
+    return done
+
+
+def _write_experiment(out: Path, experiment, identity: dict, done: _Done, started: float, plot: bool) -> pd.DataFrame:
+    """An experiment's `results.csv`, `chosen_lr.csv`, `config.json` (and plots) in `out`."""
+    table = pd.concat(done.tables, ignore_index=True)
     table.insert(0, "experiment", experiment.name)
-    if main:
+    if jax.process_index() == 0:
         results.atomic_write_table(out / "results.csv", table)
-        results.atomic_write_table(out / "chosen_lr.csv", pd.concat(chosen_tables, ignore_index=True))
+        results.atomic_write_table(out / "chosen_lr.csv", pd.concat(done.chosen, ignore_index=True))
         results.atomic_write_json(out / "config.json", {
             **identity, "title": experiment.title, "metric": experiment.metric, "selection": experiment.selection,
-            "tasks": list(tasks), "configs": [dataclasses.asdict(c) for c in experiment.configs],
+            "tasks": list(dict.fromkeys(table.task)), "configs": [dataclasses.asdict(c) for c in experiment.configs],
             "flips": list(experiment.flips), "versions": results.package_versions(),
-            "device": results.device_description(), "stages": timings,
+            "device": results.device_description(), "stages": done.stages,
             "wall_time_s": time.perf_counter() - started,
         })  # fmt: skip
         if plot:
@@ -380,34 +455,29 @@ def _differences(previous: dict, now: dict) -> list[str]:
     return names
 
 
-def _stage(experiment, scale, task, stage, chosen, out, resume, progress, stop_after, timings) -> pd.DataFrame:
-    """A stage's table, from disk if a resumed sweep already finished it."""
-    name = f"{task}-{stage}"
+def _stage(plan: StagePlan, name: str, scale, out, resume, progress, stop_after) -> tuple[pd.DataFrame, dict]:
+    """A program's stage table and timing, from disk if a resumed sweep already finished it."""
     stop_after_chunks = stop_after[1] if stop_after and stop_after[0] == name else None
     done = out / "stages" / f"{name}.csv"
     if resume and done.exists():
-        table = pd.read_csv(done)
-        previous = json.loads((out / "stages" / f"{name}.json").read_text())
-        timings[name] = previous
-        return table
-    plan = plan_stage(experiment, scale, task, stage, chosen)
+        return pd.read_csv(done), json.loads((out / "stages" / f"{name}.json").read_text())
     table, timing = run_stage(
         plan, scale, out / "checkpoints" / name, resume=resume, progress=progress, stop_after_chunks=stop_after_chunks
     )
     if jax.process_index() == 0:
         results.atomic_write_table(done, table)
         results.atomic_write_json(out / "stages" / f"{name}.json", timing)
-    timings[name] = timing
     shutil.rmtree(out / "checkpoints" / name, ignore_errors=True)  # the stage's table supersedes it
-    return pd.read_csv(done) if jax.process_index() == 0 else table
+    return (pd.read_csv(done) if jax.process_index() == 0 else table), timing
 
 
 # ---------------------------------------------------------------- command line
 
 
 def _add_sweep(sub) -> None:
-    p = sub.add_parser("sweep", help="run one experiment's grid x seeds, with the learning-rate search")
-    p.add_argument("experiment", help="a name in experiments/ or the path of an experiment file")
+    p = sub.add_parser("sweep", help="run experiments' grids x seeds, with the learning-rate search")
+    p.add_argument("experiment", help="a name in experiments/, the path of an experiment file, a comma-separated "
+                                      "list of them or 'all': several share programs, outputs in OUT/NAME/")  # fmt: skip
     p.add_argument("--scale", default="tiny", help=f"one of {', '.join(exp_mod.SCALES)}")
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--resume", action="store_true", help="continue a killed sweep in --out")
@@ -422,20 +492,34 @@ def _add_sweep(sub) -> None:
     cli.add_mjx_linesearch_chunk(p)
 
 
+def experiments_named(spec: str) -> list[exp_mod.Experiment]:
+    """`NAME`, `PATH`, `A,B,...` or `all` (every experiment in experiments/) -> the experiments."""
+    names = exp_mod.available_experiments() if spec == "all" else [n.strip() for n in spec.split(",") if n.strip()]
+    if not names:
+        raise ValueError(f"no experiment in {spec!r}: give a name, a path, a comma-separated list or 'all'")
+    return [exp_mod.load_experiment(n) for n in names]
+
+
 def _sweep(args) -> int:
     if args.distributed:
         jax.distributed.initialize()
-    experiment = exp_mod.load_experiment(args.experiment)
+    experiments = experiments_named(args.experiment)
     scale = exp_mod.with_options(exp_mod.get_scale(args.scale), envs_per_run=args.envs_per_run,
                                  mjx_solver=args.mjx_solver, mjx_linesearch_chunk=args.mjx_linesearch_chunk)  # fmt: skip
-    envs.check_mjx_options(experiment.tasks_at(args.scale), "mjx", args.mjx_solver, args.mjx_linesearch_chunk)
-    table = run_sweep(
-        experiment, args.scale, args.out, scale=scale, resume=args.resume, force=args.force,
-        progress=not args.no_progress, plot=not args.no_plot,
-    )  # fmt: skip
-    final = table[(table.stage == "final") & (table.iteration == table.iteration.max())]
-    summary = final.groupby(["task", "flip", "config"], sort=False)[experiment.metric].mean()
-    print(f"wrote {args.out}\nfinal {experiment.metric} (mean over seeds):\n{summary.to_string()}")
+    tasks = list(dict.fromkeys(t for e in experiments for t in e.tasks_at(args.scale)))
+    envs.check_mjx_options(tasks, "mjx", args.mjx_solver, args.mjx_linesearch_chunk)
+    options = dict(scale=scale, resume=args.resume, force=args.force, progress=not args.no_progress,
+                   plot=not args.no_plot)  # fmt: skip
+    if len(experiments) == 1:
+        tables = {experiments[0].name: run_sweep(experiments[0], args.scale, args.out, **options)}
+    else:
+        tables = run_sweeps(experiments, args.scale, args.out, **options)
+    print(f"wrote {args.out}")
+    for experiment in experiments:
+        table = tables[experiment.name]
+        final = table[(table.stage == "final") & (table.iteration == table.iteration.max())]
+        summary = final.groupby(["task", "flip", "config"], sort=False)[experiment.metric].mean()
+        print(f"{experiment.name}: final {experiment.metric} (mean over seeds):\n{summary.to_string()}")
     return 0
 
 

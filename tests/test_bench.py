@@ -59,6 +59,12 @@ def test_projection_by_hand():
     assert ppo_gamma["gpu_hours"] == pytest.approx(6 * 2 * stage_h)  # 6 tasks x (search, final)
     assert p["measured_tasks"] == ["halfcheetah"] and p["longest_program_hours"] == pytest.approx(stage_h)
     assert p["total_gpu_hours"] == pytest.approx(sum(f["gpu_hours"] for f in p["figures"]))
+    # `sweep all`: per task and stage one program per shape group (4 where aux runs, 3 elsewhere), shared runs once.
+    programs = {q["program"]: q for q in p["merged"]["programs"]}
+    assert len(programs) == 2 * (4 + 4 + 3 * 4) and p["merged"]["total_gpu_hours"] == pytest.approx(40 * stage_h)
+    assert programs["hopper-final-h0-n0"]["runs"] == 5 * 30 + 5 * 30  # td-vs-mc's are ppo-gamma's, ppo-td-gamma's
+    assert programs["ant-search-h0-n0-flip"]["experiments"] == ["aux", "aux-episode-length"]
+    assert programs["ant-search-h0-n0-flip"]["runs"] == 1080  # aux-episode-length is aux on ant
 
 
 def test_interpolation_and_stage_sizes():

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from discount_jax import cli, experiment as E, sweep
+from discount_jax import cli, experiment as E, merge, sweep
 
 EXPERIMENT_FILE = textwrap.dedent(
     """
@@ -116,6 +116,82 @@ def test_sharded_over_four_host_devices_equals_one_device(full_sweep, experiment
     sharded, single = pd.read_csv(out / "results.csv"), pd.read_csv(full_out / "results.csv")
     assert len(sharded) == len(single)  # the final stage's 6 runs were padded to 8 and trimmed back
     np.testing.assert_allclose(sharded[NUMERIC], single[NUMERIC], rtol=1e-5, atol=1e-6)
+
+
+AGAIN_FILE = textwrap.dedent(
+    """
+    from discount_jax.experiment import Config, Experiment
+
+    # Another figure that shares PPO's runs with probe-discounted but chooses by the undiscounted return.
+    EXPERIMENT = Experiment(
+        name="probe-again",
+        title="Probe, PPO again",
+        tasks=("probe",),
+        tiny_tasks=("probe",),
+        configs=(Config.of("PPO again", "ppo", gamma_critic=0.9, gamma=0.9, flip_gamma=0.9),),
+        flips=(False, True),
+    )
+    """
+)
+
+
+def test_merged_sweep_runs_shared_runs_once_and_gives_each_experiment_its_own_results(
+    full_sweep, experiment_file, tmp_path
+):
+    discounted, full_out, _ = full_sweep
+    (tmp_path / "again.py").write_text(AGAIN_FILE)
+    again = E.load_experiment(str(tmp_path / "again.py"))
+    out = tmp_path / "merged"
+    tables = sweep.run_sweeps([discounted, again], "tiny", out, scale=SCALE, progress=False, plot=False)
+    alone = sweep.run_sweep(again, "tiny", tmp_path / "alone", scale=SCALE, progress=False, plot=False)
+    stages = json.loads((out / "probe-again" / "config.json").read_text())["stages"]
+    assert stages["probe-search-h0-n0-flip"]["runs"] == 12  # probe-again's 4 search runs are probe-discounted's
+    for merged, separate in [(out / "probe-discounted", full_out), (out / "probe-again", tmp_path / "alone")]:
+        mine, theirs = pd.read_csv(merged / "results.csv"), pd.read_csv(separate / "results.csv")
+        labels = [c for c in theirs.columns if c not in NUMERIC and theirs[c].dtype == object]
+        pd.testing.assert_frame_equal(mine[labels], theirs[labels])
+        np.testing.assert_allclose(mine[NUMERIC], theirs[NUMERIC], rtol=1e-5, atol=1e-6)
+        pd.testing.assert_frame_equal(pd.read_csv(merged / "chosen_lr.csv"), pd.read_csv(separate / "chosen_lr.csv"))
+    assert set(tables) == {"probe-discounted", "probe-again"} and len(tables["probe-again"]) == len(alone)
+    config = json.loads((out / "probe-discounted" / "config.json").read_text())
+    assert config["experiment"] == "probe-discounted" and config["merged_with"] == ["probe-again"]
+    with pytest.raises(FileExistsError, match="--resume"):
+        sweep.run_sweeps([discounted, again], "tiny", out, scale=SCALE, progress=False, plot=False)
+    killed = tmp_path / "killed"
+    with pytest.raises(sweep.SweepInterrupted):  # a merged program is named by its shapes
+        sweep.run_sweeps([discounted, again], "tiny", killed, scale=SCALE, progress=False, plot=False,
+                         stop_after=("probe-final-h0-n0-flip", 1))  # fmt: skip
+    sweep.run_sweeps([discounted, again], "tiny", killed, scale=SCALE, progress=False, plot=False, resume=True)
+    for name in tables:
+        pd.testing.assert_frame_equal(pd.read_csv(killed / name / "results.csv"), pd.read_csv(out / name / "results.csv"))
+    with pytest.raises(ValueError, match="distinct experiments"):
+        sweep.run_sweeps([again, again], "tiny", tmp_path / "twice", scale=SCALE, progress=False)
+
+
+def test_merge_plans_groups_the_paper_by_shapes_and_keeps_each_shared_run_once():
+    paper = E.SCALES["paper"]
+    names = ["ppo-gamma", "td-vs-mc", "ppo-td-gamma", "aux", "aux-episode-length", "td-ex-1"]
+    plans = {n: sweep.plan_stage(E.load_experiment(n), paper, "ant", "search") for n in names}
+    groups = merge.by_shapes(plans)
+    assert [sorted(g) for g in groups.values()] == [
+        ["ppo-gamma", "ppo-td-gamma", "td-vs-mc"], ["aux", "aux-episode-length"], ["td-ex-1"]
+    ]  # fmt: skip
+    merged, where = merge.merge_plans(groups[plans["ppo-gamma"].static])
+    assert len(merged.runs) == 150 + 150  # td-vs-mc's 60 runs are PPO's and PPO-TD's runs at gamma_C = 1
+    mc, td = (plans["td-vs-mc"].runs.config == label for label in ("PPO γC=1", "PPO-TD γC=1"))
+    assert set(merged.runs.config[where["td-vs-mc"][mc]]) == {"PPO γC=1.0"}  # ppo-gamma's label, first seen
+    assert set(where["td-vs-mc"][td]) <= set(where["ppo-td-gamma"])
+    for name in ("ppo-gamma", "td-vs-mc"):  # every run keeps its seed and learning rates
+        mine, there = plans[name].runs, merged.runs.iloc[where[name]]
+        for column in ("seed", "lr_actor", "critic_lr_ratio", "flip"):
+            np.testing.assert_array_equal(mine[column].to_numpy(), there[column].to_numpy())
+    aux, _ = merge.merge_plans(groups[plans["aux"].static])
+    assert len(aux.runs) == len(plans["aux"].runs)  # aux-episode-length is aux on ant
+    with pytest.raises(ValueError, match="cannot share a program"):
+        merge.merge_plans({"ppo-gamma": plans["ppo-gamma"], "td-ex-1": plans["td-ex-1"]})
+    assert len(sweep.experiments_named("all")) == 10 and len(sweep.experiments_named("aux, td-vs-mc")) == 2
+    with pytest.raises(ValueError, match="no experiment in ','"):
+        sweep.experiments_named(",")
 
 
 def test_refuses_to_overwrite_an_existing_output_directory(experiment_file, tmp_path):
