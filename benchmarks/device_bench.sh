@@ -8,4 +8,4 @@ source benchmarks/device_env.sh
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu.csv"
 name=${BENCH_NAME:-bench}  # several benches in one call: a different name each
 python3 -m discount_jax bench --out "$OUT/$name" --preset gpu --deadline "${BENCH_DEADLINE:-380}" \
-  ${BENCH_ARGS:-} 2>&1 | grep -v -i "warn" | tee "$OUT/$name.log"
+  ${BENCH_ARGS:-} 2>&1 | grep --line-buffered -v -i "warn" | tee "$OUT/$name.log"

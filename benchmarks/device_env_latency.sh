@@ -5,4 +5,4 @@ set -uo pipefail
 source benchmarks/device_env.sh
 python3 benchmarks/env_latency.py --plan "${LATENCY_PLAN:-gpu-core}" --out "$OUT/latency" \
   --deadline "${LATENCY_DEADLINE:-240}" --compile-deadline "${LATENCY_COMPILE_DEADLINE:-110}" --mp-reserve 45 \
-  2>&1 | grep -v -i "warn" | tee "$OUT/latency.log"
+  2>&1 | grep --line-buffered -v -i "warn" | tee "$OUT/latency.log"

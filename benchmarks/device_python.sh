@@ -4,4 +4,4 @@
 # Output goes to the terminal and to $OUT/python.log (warnings dropped).
 set -uo pipefail
 source benchmarks/device_env.sh
-python3 "$@" 2>&1 | grep -v -i "warn" | tee -a "$OUT/python.log"
+python3 "$@" 2>&1 | grep --line-buffered -v -i "warn" | tee -a "$OUT/python.log"
