@@ -87,6 +87,7 @@ class Preset:
     full_program: bool = True  # (d, e): compile the full one-iteration program
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
     mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
+    transition: bool = False  # (a''): also time `Env.transition`, our env step without its auto-reset
 
 
 PRESETS = {
@@ -172,11 +173,13 @@ class TaskPrograms:
         self.batch = _synthetic_batch(jax.eval_shape(jax.vmap(self.trainer.rollout), self.train_state, self.hp)[1])
         self.key_epochs = _keys(max_runs, 2)
 
-    def programs(self, runs: int, full: bool) -> dict[str, tuple[Any, tuple]]:
+    def programs(self, runs: int, full: bool, transition: bool = False) -> dict[str, tuple[Any, tuple]]:
         """(a) raw step, (a') our step, (c) rollout and learner phases, (d, e) the full iteration if `full`.
 
         With our line search on (the default), (a0) `mjx_loop` is the raw step with MJX's own loop, except
         where the task's cap fits in one chunk (ant, humanoid): there (a) already runs MJX's loop.
+        `transition` adds (a''): our step without the auto-reset, which splits our env's cost over the
+        raw step into the wrapper's own work and the reset's `conditional`.
         """
         env, head = self.env, lambda tree: jax.tree.map(lambda x: x[:runs], tree)  # noqa: E731
         actions = jax.random.uniform(jax.random.PRNGKey(1), (self.steps, runs, env.action_size), minval=-1.0,
@@ -201,6 +204,8 @@ class TaskPrograms:
             "rollout": (jax.jit(jax.vmap(self.short_trainer.rollout)).lower(state, hp), (state, hp)),
             "learn": (jax.jit(jax.vmap(self.trainer.learn)).lower(*learn_args), learn_args),
         }
+        if transition:
+            programs["transition"] = (jax.jit(stepping(env.transition)).lower(env_state, actions), (env_state, actions))
         if runs_chunked_linesearch(env.task):
             programs["mjx_loop"] = (jax.jit(mjx_loop).lower(sim, actions), (sim, actions))
         if full:
@@ -328,7 +333,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
                 builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs), preset.mjx_solver,
                                        preset.mjx_linesearch_chunk)  # fmt: skip
                 for runs in preset.runs:
-                    progs = builder.programs(runs, (task, runs) in full_at)
+                    progs = builder.programs(runs, (task, runs) in full_at, preset.transition)
                     for name, (lowered, args) in progs.items():
                         queue.put((task, runs, name, args, pool.submit(_compile, lowered)))
                     log(f"traced {task} R={runs} ({time.perf_counter() - start:.0f} s)")
@@ -366,6 +371,8 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
             row[f"{name}_skipped"] = "deadline"
             continue
         row[f"{name}_s"] = _timed(program, args, preset.reps)
+        if name == "env":  # was the reset's `conditional` taken? Envs start at t = 0: t < T after T steps = reset
+            row["env_episodes_ended"] = int(jnp.sum(program(*args).t != preset.steps))
         log(f"{task} R={runs} {name}: {row[f'{name}_s']:.4f} s (compile {compile_s:.1f} s)")
         if {"raw_s", "env_s", "rollout_s", "learn_s"} <= set(row) and row not in report["rows"]:
             report["rows"].append(row)
@@ -416,6 +423,8 @@ def _derive(row: dict[str, Any], preset: Preset) -> dict[str, Any]:
     row["iteration_s"] = iteration_s
     row["trainer_steps_per_s"] = runs * rollout_length / iteration_s
     row["trainer_over_raw"] = row["trainer_steps_per_s"] / row["raw_steps_per_s"]
+    if "transition_s" in row:  # (a''): our env step without its auto-reset
+        row["transition_ms_per_step"] = 1e3 * row["transition_s"] / steps
     if "mjx_loop_s" in row:  # (a0): the raw step with MJX's own line-search loop
         row["mjx_loop_ms_per_step"] = 1e3 * row["mjx_loop_s"] / steps
         row["trainer_over_mjx_loop"] = row["trainer_steps_per_s"] / (runs * steps / row["mjx_loop_s"])
@@ -579,6 +588,13 @@ def render_markdown(report: dict[str, Any]) -> str:
             f"{r['env_ms_per_step']:.2f} | {r['rollout_ms_per_step']:.2f} | {r['learn_ms']:.1f} | "
             f"{r['trainer_steps_per_s']:,.0f} | {r['trainer_over_raw']:.2f} | {a0} |"
         )
+    for r in report["rows"]:
+        if "env_episodes_ended" in r or "transition_ms_per_step" in r:
+            parts = [f"{r.get('env_episodes_ended', '?')} of {r['runs']} envs ended an episode in the env program"]
+            if "transition_ms_per_step" in r:
+                parts.append(f"our env step without its auto-reset (`Env.transition`) {r['transition_ms_per_step']:.2f}"
+                             f" ms/step (raw {r['raw_ms_per_step']:.2f}, with the reset {r['env_ms_per_step']:.2f})")
+            lines.append(f"\n{r['task']} R = {r['runs']}: " + "; ".join(parts) + ".")
     for skipped in report.get("not_timed", []):
         lines.append(f"\nNot timed (deadline): {skipped['task']} R = {skipped['runs']}: {', '.join(skipped['programs'])}")
     if report["compile"]:
@@ -622,6 +638,8 @@ def _add_bench(sub) -> None:
     p.add_argument("--steps", type=int, default=None, help="scan length T of the stepping programs")
     p.add_argument("--no-brax", action="store_true")
     p.add_argument("--no-full-program", action="store_true", help="skip (d, e): the full program's compile")
+    p.add_argument("--transition", action="store_true",
+                   help="also time (a''), our env step without its auto-reset (Env.transition)")  # fmt: skip
     p.add_argument("--backend", default="mjx")
     p.add_argument("--deadline", type=float, default=1e9, help="stop timing after this many seconds")
     p.add_argument("--force", action="store_true")
@@ -651,6 +669,8 @@ def preset_from_args(args) -> Preset:
         changes["brax"] = None
     if args.no_full_program:
         changes["full_program"] = False
+    if args.transition:
+        changes["transition"] = True
     solver, chunk = getattr(args, "mjx_solver", None), getattr(args, "mjx_linesearch_chunk", None)
     envs.check_mjx_options(changes.get("tasks", preset.tasks), args.backend, solver, chunk)
     if solver is not None:

@@ -17,7 +17,7 @@ TINY = bench.Preset(tasks=("probe",), runs=(1, 3), steps=4, reps=1, brax=None, l
 
 @pytest.fixture(scope="module")
 def report():
-    return bench.run_bench(TINY, log=lambda message: None)
+    return bench.run_bench(dataclasses.replace(TINY, transition=True), log=lambda message: None)
 
 
 def test_every_phase_is_measured_for_every_run_count(report):
@@ -34,6 +34,10 @@ def test_every_phase_is_measured_for_every_run_count(report):
     assert report["projection"]["total_gpu_hours"] > 0 and report["device"]["platform"] == "cpu"
     text = bench.render_markdown(report)
     assert "| probe | 3 |" in text and "**total**" in text
+    # (a''): our step without the auto-reset; the probe's episodes last 16 steps, so none ends in T = 4 from t = 0.
+    for row in report["rows"]:
+        assert row["transition_ms_per_step"] > 0 and row["env_episodes_ended"] == 0
+    assert "probe R = 3: 0 of 3 envs ended an episode in the env program; our env step without its auto-reset" in text
 
 
 def test_mjx_own_loop_column_by_hand(report):
