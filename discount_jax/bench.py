@@ -528,12 +528,13 @@ def merged_programs(scale_name: str) -> list[dict[str, Any]]:
             for e in members:
                 lr = {(c.label, f): scale.lr_grid[0] for c in e.configs for f in e.flips}  # one stand-in choice
                 plans[e.name] = sweep.plan_stage(e, scale, task, stage, None if stage == "search" else lr)
-            for static, group in merge.by_shapes(plans).items():
+            for group in merge.by_shapes(plans).values():
                 by_selection: dict[str, dict] = {}
                 for name, plan in group.items():
                     key = "" if stage == "search" else exp_mod.load_experiment(name).selection
                     by_selection.setdefault(key, {})[name] = plan
                 runs = sum(len(merge.merge_plans(g)[0].runs) for g in by_selection.values())
+                static = merge.merge_plans(group)[0].static
                 programs.append({"program": merge.program_name(task, stage, static), "task": task, "stage": stage,
                                  "runs": runs, "n_max": static.n_max, "experiments": sorted(group)})  # fmt: skip
     return programs

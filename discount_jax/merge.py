@@ -4,11 +4,13 @@ Every program of the paper's protocol is at least 2e6 sequential env steps long,
 its run count, and on the GPU an env step costs nearly the same at 150 runs as at 1,050
 (BENCHMARKS.md).  So fewer, larger programs cost less than many small ones.  Plans of one
 (task, stage) whose shapes are equal (`StaticConfig`: FHTD's critic heads, TD-Ex's branch
-successors, the flip transform) merge into one program, and a run two experiments share
+successors) merge into one program, and a run two experiments share
 (the same hyper-parameters and seed; e.g. td-vs-mc's configurations are also in ppo-gamma and
 ppo-td-gamma, aux-episode-length is aux on ant) runs once.  Each run computes what it would
 compute in its own experiment's program: under `vmap` a run's values do not depend on the
-other runs (up to float reassociation between batch sizes, as for sharding).
+other runs (up to float reassociation between batch sizes, as for sharding).  `StaticConfig.flip`
+is not a shape: the flip step is a traced hyper-parameter and `flip` only allows one, so flipped
+and unflipped plans share a program (the merged one allows the flip if any member does).
 """
 
 from __future__ import annotations
@@ -34,11 +36,16 @@ def run_keys(hparams: cfg.HParams, seeds: np.ndarray) -> list[bytes]:
     return [b"".join(leaf[i].tobytes() for leaf in leaves) + np.int64(seed).tobytes() for i, seed in enumerate(seeds)]
 
 
+def shapes(static: cfg.StaticConfig) -> cfg.StaticConfig:
+    """What must be equal for two plans to share a program: the static config but its `flip`."""
+    return dataclasses.replace(static, flip=False)
+
+
 def by_shapes(plans: Mapping[str, StagePlan]) -> dict[cfg.StaticConfig, dict[str, StagePlan]]:
-    """Plans grouped by their program's shapes, in first-seen order."""
+    """Plans grouped by their program's shapes (`shapes`), in first-seen order."""
     groups: dict[cfg.StaticConfig, dict[str, StagePlan]] = {}
     for name, plan in plans.items():
-        groups.setdefault(plan.static, {})[name] = plan
+        groups.setdefault(shapes(plan.static), {})[name] = plan
     return groups
 
 
@@ -50,9 +57,11 @@ def merge_plans(plans: Mapping[str, StagePlan]) -> tuple[StagePlan, dict[str, np
     """
     first = next(iter(plans.values()))
     for name, plan in plans.items():
-        if plan.static != first.static or (plan.task, plan.stage) != (first.task, first.stage):
-            raise ValueError(f"plan {name!r} ({plan.task} {plan.stage}, {plan.static}) cannot share a program "
-                             f"with ({first.task} {first.stage}, {first.static}): shapes and stage must be equal")  # fmt: skip
+        if shapes(plan.static) != shapes(first.static) or (plan.task, plan.stage) != (first.task, first.stage):
+            raise ValueError(
+                f"plan {name!r} ({plan.task} {plan.stage}, {plan.static}) cannot share a program with "
+                f"({first.task} {first.stage}, {first.static}): task, stage and shapes must be equal"
+            )
     index: dict[bytes, int] = {}
     sources: list[tuple[str, int]] = []
     members = {}
@@ -70,9 +79,10 @@ def merge_plans(plans: Mapping[str, StagePlan]) -> tuple[StagePlan, dict[str, np
     treedef = jax.tree.structure(first.hparams)
     stacked = [np.stack([np.asarray(leaves[name][k])[i] for name, i in sources]) for k in range(treedef.num_leaves)]
     hparams = jax.tree.unflatten(treedef, stacked)
-    cfg.check_hparams(hparams, first.static)
+    static = dataclasses.replace(first.static, flip=any(plan.static.flip for plan in plans.values()))
+    cfg.check_hparams(hparams, static)
     runs = runs.astype(first.runs.dtypes.to_dict())
-    return dataclasses.replace(first, runs=runs, hparams=hparams), members
+    return dataclasses.replace(first, static=static, runs=runs, hparams=hparams), members
 
 
 def split_table(table: pd.DataFrame, runs: pd.DataFrame, where: np.ndarray) -> pd.DataFrame:

@@ -379,9 +379,9 @@ def _run_programs(experiments, scale_name, scale, out, resume, progress, stop_af
         chosen: dict[str, dict | None] = {e.name: None for e in members}
         for stage in STAGES:
             plans = {e.name: plan_stage(e, scale, task, stage, chosen[e.name]) for e in members}
-            for static, group in merge.by_shapes(plans).items():
+            for group in merge.by_shapes(plans).values():
                 program, where = merge.merge_plans(group)
-                name = merge.program_name(task, stage, static) if merged else f"{task}-{stage}"
+                name = merge.program_name(task, stage, program.static) if merged else f"{task}-{stage}"
                 table, timing = _stage(program, name, scale, out, resume, progress, stop_after)
                 for e_name, plan in group.items():
                     done[e_name].tables.append(merge.split_table(table, plan.runs, where[e_name]))
@@ -392,7 +392,9 @@ def _run_programs(experiments, scale_name, scale, out, resume, progress, stop_af
                     best = choose_learning_rates(search, e.selection)
                     best.insert(0, "task", task)
                     done[e.name].chosen.append(best)
-                    chosen[e.name] = {(r.config, bool(r.flip)): (r.lr_actor, r.critic_lr_ratio) for r in best.itertuples()}
+                    chosen[e.name] = {
+                        (r.config, bool(r.flip)): (r.lr_actor, r.critic_lr_ratio) for r in best.itertuples()
+                    }
     return done
 
 

@@ -63,12 +63,17 @@ def test_projection_by_hand():
     assert ppo_gamma["gpu_hours"] == pytest.approx(6 * 2 * stage_h)  # 6 tasks x (search, final)
     assert p["measured_tasks"] == ["halfcheetah"] and p["longest_program_hours"] == pytest.approx(stage_h)
     assert p["total_gpu_hours"] == pytest.approx(sum(f["gpu_hours"] for f in p["figures"]))
-    # `sweep all`: per task and stage one program per shape group (4 where aux runs, 3 elsewhere), shared runs once.
+    # `sweep all`: per task and stage one program per shape group (plain, FHTD heads, TD-Ex successors),
+    # each shared run once; the flip is not a shape, so aux runs in the plain program.
     programs = {q["program"]: q for q in p["merged"]["programs"]}
-    assert len(programs) == 2 * (4 + 4 + 3 * 4) and p["merged"]["total_gpu_hours"] == pytest.approx(40 * stage_h)
+    assert len(programs) == 6 * 2 * 3 and p["merged"]["total_gpu_hours"] == pytest.approx(36 * stage_h)
     assert programs["hopper-final-h0-n0"]["runs"] == 5 * 30 + 5 * 30  # td-vs-mc's are ppo-gamma's, ppo-td-gamma's
-    assert programs["ant-search-h0-n0-flip"]["experiments"] == ["aux", "aux-episode-length"]
-    assert programs["ant-search-h0-n0-flip"]["runs"] == 1080  # aux-episode-length is aux on ant
+    plain = programs["ant-search-h0-n0-flip"]
+    assert plain["experiments"] == ["aux", "aux-episode-length", "ppo-gamma", "ppo-td-gamma", "td-vs-mc"]
+    # aux-episode-length's runs are aux's on ant, and 4 of aux's unflipped PPO configurations are ppo-gamma's;
+    # a final stage shares runs only between experiments that choose learning rates by the same metric.
+    assert plain["runs"] == 1080 + 300 - 4 * 10 * 3 and programs["ant-final-h0-n0-flip"]["runs"] == 1080 + 300
+    assert programs["ant-final-h0-n4"]["n_max"] == 4 and programs["ant-final-h0-n4"]["runs"] == 3 * 4 * 30
 
 
 def test_interpolation_and_stage_sizes():

@@ -173,11 +173,16 @@ def test_merge_plans_groups_the_paper_by_shapes_and_keeps_each_shared_run_once()
     names = ["ppo-gamma", "td-vs-mc", "ppo-td-gamma", "aux", "aux-episode-length", "td-ex-1"]
     plans = {n: sweep.plan_stage(E.load_experiment(n), paper, "ant", "search") for n in names}
     groups = merge.by_shapes(plans)
+    # The flip is a traced hyper-parameter, not a shape: aux's flipped runs share ppo-gamma's program.
     assert [sorted(g) for g in groups.values()] == [
-        ["ppo-gamma", "ppo-td-gamma", "td-vs-mc"], ["aux", "aux-episode-length"], ["td-ex-1"]
+        ["aux", "aux-episode-length", "ppo-gamma", "ppo-td-gamma", "td-vs-mc"], ["td-ex-1"]
     ]  # fmt: skip
-    merged, where = merge.merge_plans(groups[plans["ppo-gamma"].static])
-    assert len(merged.runs) == 150 + 150  # td-vs-mc's 60 runs are PPO's and PPO-TD's runs at gamma_C = 1
+    merged, where = merge.merge_plans(groups[merge.shapes(plans["ppo-gamma"].static)])
+    # td-vs-mc's 60 runs are PPO's and PPO-TD's at gamma_C = 1; aux-episode-length's are aux's on ant; and
+    # aux's unflipped PPO at gamma in {0.95, ..., 0.995} (gamma_C = gamma) is ppo-gamma's PPO at that gamma_C.
+    assert len(merged.runs) == 150 + 150 + 1080 - 4 * 10 * 3 and merged.static.flip and not plans["ppo-gamma"].static.flip
+    aux_ppo = (plans["aux"].runs.config == "PPO γ=0.99") & ~plans["aux"].runs.flip
+    assert set(merged.runs.config[where["aux"][aux_ppo]]) == {"PPO γC=0.99"}
     mc, td = (plans["td-vs-mc"].runs.config == label for label in ("PPO γC=1", "PPO-TD γC=1"))
     assert set(merged.runs.config[where["td-vs-mc"][mc]]) == {"PPO γC=1.0"}  # ppo-gamma's label, first seen
     assert set(where["td-vs-mc"][td]) <= set(where["ppo-td-gamma"])
@@ -185,7 +190,7 @@ def test_merge_plans_groups_the_paper_by_shapes_and_keeps_each_shared_run_once()
         mine, there = plans[name].runs, merged.runs.iloc[where[name]]
         for column in ("seed", "lr_actor", "critic_lr_ratio", "flip"):
             np.testing.assert_array_equal(mine[column].to_numpy(), there[column].to_numpy())
-    aux, _ = merge.merge_plans(groups[plans["aux"].static])
+    aux, _ = merge.merge_plans({n: plans[n] for n in ("aux", "aux-episode-length")})
     assert len(aux.runs) == len(plans["aux"].runs)  # aux-episode-length is aux on ant
     with pytest.raises(ValueError, match="cannot share a program"):
         merge.merge_plans({"ppo-gamma": plans["ppo-gamma"], "td-ex-1": plans["td-ex-1"]})
