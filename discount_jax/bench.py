@@ -156,6 +156,7 @@ class TaskPrograms:
                  mjx_solver: tuple[int, int] | None = None, mjx_linesearch_chunk: int | None = None):  # fmt: skip
         rollout_length, minibatches, epochs = learn
         self.steps = steps
+        self.trace_s: dict[int, float] = {}  # R -> seconds to trace and lower the full iteration program
         options = dict(mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk)
         self.env = envs.make_env(task, backend=backend, **options)
         short = cfg.StaticConfig(task=task, backend=backend, total_steps=steps, rollout_length=steps,
@@ -210,7 +211,9 @@ class TaskPrograms:
             programs["mjx_loop"] = (jax.jit(mjx_loop).lower(sim, actions), (sim, actions))
         if full:
             iteration = jax.jit(jax.vmap(lambda s, h: self.trainer.run_iterations(s, h, 1)))
+            start = time.perf_counter()
             programs["iteration"] = (iteration.lower(state, hp), (state, hp))
+            self.trace_s[runs] = time.perf_counter() - start  # (d) is trace + compile, as a sweep pays it
         return programs
 
 
@@ -323,6 +326,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
     # timed program slows its kernel launches (measured: 40x on a 320-step learner phase).
     queue: Queue = Queue()
     pool = futures.ThreadPoolExecutor(preset.compile_workers)
+    builders: dict[str, TaskPrograms] = {}
 
     def produce() -> None:
         try:
@@ -332,6 +336,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
                     break
                 builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs), preset.mjx_solver,
                                        preset.mjx_linesearch_chunk)  # fmt: skip
+                builders[task] = builder
                 for runs in preset.runs:
                     progs = builder.programs(runs, (task, runs) in full_at, preset.transition)
                     for name, (lowered, args) in progs.items():
@@ -362,9 +367,11 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
         row = timings.setdefault((task, runs), {"task": task, "runs": runs})
         row[f"{name}_compile_s"] = compile_s
         if name == "iteration":  # (d, e): compiled, not run (its rollout is 2048 sequential steps)
-            report["compile"].append({"task": task, "runs": runs, "compile_s": compile_s,
+            trace_s = builders[task].trace_s[runs]
+            report["compile"].append({"task": task, "runs": runs, "compile_s": compile_s, "trace_s": trace_s,
                                       "concurrent_compiles": preset.compile_workers, **_memory(program)})  # fmt: skip
-            log(f"{task} R={runs} full iteration program: compile {compile_s:.1f} s, {_memory(program)}")
+            log(f"{task} R={runs} full iteration program: trace {trace_s:.1f} s, compile {compile_s:.1f} s, "
+                f"{_memory(program)}")
             update()
             continue
         if left() < 0:
@@ -599,10 +606,12 @@ def render_markdown(report: dict[str, Any]) -> str:
     for skipped in report.get("not_timed", []):
         lines.append(f"\nNot timed (deadline): {skipped['task']} R = {skipped['runs']}: {', '.join(skipped['programs'])}")
     if report["compile"]:
-        lines += ["", "| full iteration program | R | (d) compile s | (e) program memory GiB |", "|---|---|---|---|"]
+        lines += ["", "| full iteration program | R | (d) trace s | (d) compile s | (e) program memory GiB |",
+                  "|---|---|---|---|---|"]  # fmt: skip
         for c in report["compile"]:
             mem = f"{c['program_gib']:.2f}" if "program_gib" in c else "n/a"
-            lines.append(f"| {c['task']} | {c['runs']} | {c['compile_s']:.1f} | {mem} |")
+            trace = f"{c['trace_s']:.1f}" if "trace_s" in c else "n/a"
+            lines.append(f"| {c['task']} | {c['runs']} | {trace} | {c['compile_s']:.1f} | {mem} |")
     for b in report["brax"]:
         if "skipped" in b:
             lines.append(f"\n(f) {b['task']}: skipped ({b['skipped']})")

@@ -30,7 +30,7 @@ def test_every_phase_is_measured_for_every_run_count(report):
         assert row["trainer_steps_per_s"] == pytest.approx(row["runs"] * 64 / iteration)
         assert row["trainer_over_raw"] == pytest.approx(row["trainer_steps_per_s"] / row["raw_steps_per_s"])
     (full,) = report["compile"]  # the largest R <= 150 gets the full one-iteration program compiled
-    assert full["runs"] == 3 and full["compile_s"] > 0 and full["program_gib"] > 0
+    assert full["runs"] == 3 and full["compile_s"] > 0 and full["trace_s"] > 0 and full["program_gib"] > 0
     assert report["projection"]["total_gpu_hours"] > 0 and report["device"]["platform"] == "cpu"
     text = bench.render_markdown(report)
     assert "| probe | 3 |" in text and "**total**" in text
