@@ -136,7 +136,7 @@ AGAIN_FILE = textwrap.dedent(
 
 
 def test_merged_sweep_runs_shared_runs_once_and_gives_each_experiment_its_own_results(
-    full_sweep, experiment_file, tmp_path
+    full_sweep, experiment_file, tmp_path, monkeypatch
 ):
     discounted, full_out, _ = full_sweep
     (tmp_path / "again.py").write_text(AGAIN_FILE)
@@ -166,6 +166,14 @@ def test_merged_sweep_runs_shared_runs_once_and_gives_each_experiment_its_own_re
         pd.testing.assert_frame_equal(pd.read_csv(killed / name / "results.csv"), pd.read_csv(out / name / "results.csv"))
     with pytest.raises(ValueError, match="distinct experiments"):
         sweep.run_sweeps([again, again], "tiny", tmp_path / "twice", scale=SCALE, progress=False)
+    # The command line: a comma-separated list is a merged sweep (its programs are compiled already).
+    monkeypatch.setitem(E.SCALES, "tiny", SCALE)
+    argv = ["sweep", f"{experiment_file},{tmp_path / 'again.py'}", "--scale", "tiny", "--out", str(tmp_path / "cli"),
+            "--no-progress", "--no-plot"]  # fmt: skip
+    assert cli.main(argv) == 0
+    for name in tables:
+        pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "cli" / name / "results.csv"),
+                                      pd.read_csv(out / name / "results.csv"))  # fmt: skip
 
 
 def test_merge_plans_groups_the_paper_by_shapes_and_keeps_each_shared_run_once():
