@@ -526,10 +526,10 @@ def merged_programs(scale_name: str) -> list[dict[str, Any]]:
     that select by the same metric from the same search runs choose the same rates).
     """
     scale = exp_mod.get_scale(scale_name)
-    experiments = [exp_mod.load_experiment(n) for n in exp_mod.available_experiments()]
+    experiments = {n: exp_mod.load_experiment(n) for n in exp_mod.available_experiments()}
     programs = []
-    for task in dict.fromkeys(t for e in experiments for t in e.tasks_at(scale_name)):
-        members = [e for e in experiments if task in e.tasks_at(scale_name)]
+    for task in dict.fromkeys(t for e in experiments.values() for t in e.tasks_at(scale_name)):
+        members = [e for e in experiments.values() if task in e.tasks_at(scale_name)]
         for stage in sweep.STAGES:
             plans = {}
             for e in members:
@@ -538,10 +538,11 @@ def merged_programs(scale_name: str) -> list[dict[str, Any]]:
             for group in merge.by_shapes(plans).values():
                 by_selection: dict[str, dict] = {}
                 for name, plan in group.items():
-                    key = "" if stage == "search" else exp_mod.load_experiment(name).selection
+                    key = "" if stage == "search" else experiments[name].selection
                     by_selection.setdefault(key, {})[name] = plan
-                runs = sum(len(merge.merge_plans(g)[0].runs) for g in by_selection.values())
-                static = merge.merge_plans(group)[0].static
+                parts = [merge.merge_plans(g)[0] for g in by_selection.values()]
+                runs = sum(len(part.runs) for part in parts)
+                static = dataclasses.replace(parts[0].static, flip=any(part.static.flip for part in parts))
                 programs.append({"program": merge.program_name(task, stage, static), "task": task, "stage": stage,
                                  "runs": runs, "n_max": static.n_max, "experiments": sorted(group)})  # fmt: skip
     return programs
