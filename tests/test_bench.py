@@ -180,3 +180,32 @@ def test_brax_ppo_runs_three_epochs_and_takes_the_warm_ones():
     assert got["epochs_timed"] == bench.BRAX_EPOCHS == 3
     assert got["steps_per_s"] == pytest.approx(float(np.median(got["epoch_steps_per_s"][1:])))
     assert got["shim_device_put_replicated"] == (not had_it) and hasattr(jax, "device_put_replicated") == had_it
+
+
+def _profile_step_module():
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "profile_step.py"
+    spec = importlib.util.spec_from_file_location("profile_step", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_profile_step_reads_the_kernels_of_each_program_back_from_the_profiler(tmp_path):
+    # The GPU tool at a tiny size on the CPU: the kernels (XLA's thunks here) of each stepping program,
+    # their device time, and the ops named by their JAX source.
+    ps = _profile_step_module()
+    with pytest.raises(ValueError, match="each must be one of raw, transition"):
+        ps.check_programs(["raw", "policy"])
+    report = ps.profile("probe", 2, 4, ["raw", "env"], trace_root=str(tmp_path), log=lambda m: None)
+    raw, env = report["programs"]["raw"], report["programs"]["env"]
+    for p in (raw, env):
+        assert p["kernels_per_step"] > 0 and p["busy_ms_per_step"] > 0 and p["unprofiled_ms_per_step"] > 0
+        assert p["top"] and all(t["ms_per_step"] >= 0 and t["kernels_per_step"] > 0 for t in p["top"])
+        assert p["host_events"]
+    # Our env step runs the raw step and more (time feature, limit, reset's branch): more kernels.
+    assert env["kernels_per_step"] > raw["kernels_per_step"]
+    text = ps.render(report)
+    assert "| raw |" in text and "| env |" in text and "the ops with the most device time" in text
