@@ -269,10 +269,8 @@ class Env:
         """
         key_reset, key_next = jax.random.split(state.key)
         nxt = self.transition(state, action)
-        fresh = resets.masked_reset(self._start)(nxt.done, key_reset, state.flip_t0)
-        keep = nxt.done > 0.5
-        merged = jax.tree.map(lambda a, b: jnp.where(keep, a, b), fresh, (nxt.sim, nxt.obs, nxt.t))
-        return nxt.replace(sim=merged[0], obs=merged[1], t=merged[2], key=key_next)
+        sim, obs, t = resets.masked_reset(self._start)(nxt.done, key_reset, state.flip_t0, (nxt.sim, nxt.obs, nxt.t))
+        return nxt.replace(sim=sim, obs=obs, t=t, key=key_next)
 
     def _start(self, key: jax.Array, flip_t0: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
         """The parts of a fresh reset that replace a terminal state: `(sim, obs, t)`."""

@@ -7,8 +7,8 @@ predicate becomes a `select` that evaluates both sides.  A Brax MJX reset runs
 `mjx.forward` (solver included), which made our halfcheetah step 1.7x the raw
 one at 1050 runs on an H100 (2026-12-13, BENCHMARKS.md).
 
-`masked_reset(reset)` returns `fresh(done, key, t0)`: `reset(key, t0)` where
-`done > 0.5`, and zeros elsewhere (the caller selects).  Its batching rule
+`masked_reset(reset)` returns `fresh(done, key, t0, current)`: `reset(key, t0)`
+where `done > 0.5`, `current` elsewhere.  Its batching rule
 (`jax.custom_batching.custom_vmap`) merges every batch axis — envs within
 runs within a grid — into one, so the predicates below are about the whole
 batch and stay real branches:
@@ -20,6 +20,11 @@ batch and stay real branches:
   episode ended, one when few did.  One copy of the reset's code is compiled.
   When every env ends at once (a time limit reached in step) that is 8
   rounds of `n / 8` resets, once per episode.
+- the fresh states are scattered straight into `current` (the loop's carry),
+  so nothing is built for the entries that did not end: no zero-filled batch
+  of states and no select of it afterwards.  (Profiled for ant at 150 runs on
+  an H200, 2026-12-13, BENCHMARKS.md: the scatter-back, copies and the select
+  were about half of the reset's device time, its physics the other half.)
 
 The values are the same reset of the same key as the plain version, up to
 floating-point reassociation (XLA compiles a batch of K resets differently
@@ -50,21 +55,26 @@ def blocks(n: int) -> int:
     return devices if n % devices == 0 else 1
 
 
-def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.Array, jax.Array, jax.Array], Any]:
-    """`fresh(done, key, t0)`: `reset(key, t0)` where `done`, zeros where not; see the module docstring."""
+def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.Array, jax.Array, jax.Array, Any], Any]:
+    """`fresh(done, key, t0, current)`: `reset(key, t0)` where `done`, `current` where not; see the module docstring.
 
-    def zeros(shape_of: Any, n: int | None = None) -> Any:
-        lead = () if n is None else (n,)
-        return jax.tree.map(lambda s: jnp.zeros(lead + s.shape, s.dtype), shape_of)
+    `current` has the structure, shapes and dtypes of `reset`'s result (checked).
+    """
+
+    def check(current: Any, key: jax.Array, t0: jax.Array, lead: tuple[int, ...] = ()) -> None:
+        spec = lambda x: jax.ShapeDtypeStruct(x.shape[len(lead):], x.dtype)  # noqa: E731
+        want = jax.eval_shape(reset, spec(key), spec(t0))
+        got = jax.tree.map(spec, current)
+        if jax.tree.structure(want) != jax.tree.structure(got) or jax.tree.leaves(want) != jax.tree.leaves(got):
+            raise ValueError(f"masked_reset: `current` must look like reset's result {want}, got {got}")
 
     @custom_vmap
-    def flat(done: jax.Array, keys: jax.Array, t0: jax.Array) -> Any:
+    def flat(done: jax.Array, keys: jax.Array, t0: jax.Array, current: Any) -> Any:
         """The batched case on one merged axis of length n, packed per block of n / B entries."""
         n = done.shape[0]
-        key_spec = jax.ShapeDtypeStruct(keys.shape[1:], keys.dtype)
-        shape_of = jax.eval_shape(reset, key_spec, jax.ShapeDtypeStruct(t0.shape[1:], t0.dtype))
+        check(current, keys, t0, (n,))
         if n == 0:
-            return zeros(shape_of, 0)
+            return current
         b = blocks(n)
         size = n // b
         slots = max(1, math.ceil(size / SLOT_FRACTION))
@@ -86,34 +96,36 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.
             put = jax.vmap(lambda z, i, f: z.at[i].set(f, mode="drop"))
             return first + slots, jax.tree.map(lambda z, f: put(z, index, f), out, fresh)
 
-        def rounds(_):  # ceil(max block count / slots) rounds; one copy of the reset's code
-            start = (jnp.int32(0), jax.tree.map(block, zeros(shape_of, n)))
+        def rounds(current):  # ceil(max block count / slots) rounds; one copy of the reset's code
+            start = (jnp.int32(0), jax.tree.map(block, current))
             out = lax.while_loop(lambda carry: carry[0] < jnp.max(count), reset_next, start)[1]
             return jax.tree.map(lambda y: y.reshape((n,) + y.shape[2:]), out)
 
         # The outer branch keeps the loop (and its carry) out of the common step where nothing ended.
-        return lax.cond(jnp.max(count) > 0, rounds, lambda _: zeros(shape_of, n), None)
+        return lax.cond(jnp.max(count) > 0, rounds, lambda current: current, current)
 
     @flat.def_vmap
-    def flat_rule(axis_size: int, in_batched, done, keys, t0):
+    def flat_rule(axis_size: int, in_batched, done, keys, t0, current):
         # Another batch axis outside: merge it with the one we have and recurse.
-        done, keys, t0 = (_broadcast(x, b, axis_size) for x, b in zip((done, keys, t0), in_batched))
+        done, keys, t0 = (_broadcast(x, b, axis_size) for x, b in zip((done, keys, t0), in_batched[:3]))
+        current = jax.tree.map(lambda x, b: _broadcast(x, b, axis_size), current, in_batched[3])
         inner = done.shape[1]  # explicit sizes: MJX states hold zero-size leaves
         merge = lambda x: x.reshape((axis_size * inner,) + x.shape[2:])  # noqa: E731
-        out = flat(merge(done), merge(keys), merge(t0))
+        out = flat(merge(done), merge(keys), merge(t0), jax.tree.map(merge, current))
         out = jax.tree.map(lambda y: y.reshape((axis_size, inner) + y.shape[1:]), out)
         return out, jax.tree.map(lambda _: True, out)
 
     @custom_vmap
-    def fresh(done: jax.Array, key: jax.Array, t0: jax.Array) -> Any:
+    def fresh(done: jax.Array, key: jax.Array, t0: jax.Array, current: Any) -> Any:
         """The unbatched case: a real branch."""
-        shape_of = jax.eval_shape(reset, key, t0)
-        return lax.cond(done > 0.5, lambda: reset(key, t0), lambda: zeros(shape_of))
+        check(current, key, t0)
+        return lax.cond(done > 0.5, lambda: reset(key, t0), lambda: current)
 
     @fresh.def_vmap
-    def fresh_rule(axis_size: int, in_batched, done, key, t0):
-        done, key, t0 = (_broadcast(x, b, axis_size) for x, b in zip((done, key, t0), in_batched))
-        out = flat(done, key, t0)
+    def fresh_rule(axis_size: int, in_batched, done, key, t0, current):
+        done, key, t0 = (_broadcast(x, b, axis_size) for x, b in zip((done, key, t0), in_batched[:3]))
+        current = jax.tree.map(lambda x, b: _broadcast(x, b, axis_size), current, in_batched[3])
+        out = flat(done, key, t0, current)
         return out, jax.tree.map(lambda _: True, out)
 
     return fresh

@@ -12,10 +12,16 @@ def toy_reset(key, t0):
     return {"x": jax.random.normal(key, (3,)), "t0": 2 * t0}
 
 
-def reference(done, keys, t0):
-    """What a reset everywhere, selected where done, gives (zeros elsewhere)."""
+def current_states(n):
+    """The states the entries that did not end keep (distinct from any reset's values)."""
+    return {"x": jnp.full((n, 3), 100.0) + jnp.arange(n, dtype=jnp.float32)[:, None], "t0": -jnp.arange(n, dtype=jnp.int32)}
+
+
+def reference(done, keys, t0, current):
+    """What a reset everywhere, selected where done, gives (`current` elsewhere)."""
     full = jax.vmap(toy_reset)(keys, t0)
-    return jax.tree.map(lambda f: jnp.where((done > 0.5).reshape((-1,) + (1,) * (f.ndim - 1)), f, 0), full)
+    pick = lambda f, c: jnp.where((done > 0.5).reshape((-1,) + (1,) * (f.ndim - 1)), f, c)  # noqa: E731
+    return jax.tree.map(pick, full, current)
 
 
 @pytest.mark.parametrize("ended", [[], [5], [0, 9], [1, 2, 3, 4, 5, 6, 7], list(range(12))])  # 0 to 6 rounds
@@ -24,14 +30,16 @@ def test_masked_reset_equals_resetting_everywhere(ended):
     done = jnp.zeros(n).at[jnp.asarray(ended, jnp.int32)].set(1.0)
     keys = jax.random.split(jax.random.PRNGKey(0), n)
     t0 = jnp.arange(n, dtype=jnp.int32)
-    fresh = jax.jit(jax.vmap(resets.masked_reset(toy_reset)))(done, keys, t0)
-    want = reference(done, keys, t0)
+    current = current_states(n)
+    fresh = jax.jit(jax.vmap(resets.masked_reset(toy_reset)))(done, keys, t0, current)
+    want = reference(done, keys, t0, current)
     for k in want:
         np.testing.assert_array_equal(fresh[k], want[k])
-    # Nested (runs x envs) and with an unbatched t0, the same values.
-    nested = jax.vmap(jax.vmap(resets.masked_reset(toy_reset), (0, 0, None)), (0, 0, None))
-    got = jax.jit(nested)(done.reshape(3, 4), keys.reshape(3, 4, 2), jnp.int32(7))
-    want = reference(done, keys, jnp.full(n, 7, jnp.int32))
+    # Nested (runs x envs), with an unbatched t0 and a `current` batched on the inner axis only.
+    inner = jax.tree.map(lambda c: c[:4], current)
+    nested = jax.vmap(jax.vmap(resets.masked_reset(toy_reset), (0, 0, None, 0)), (0, 0, None, None))
+    got = jax.jit(nested)(done.reshape(3, 4), keys.reshape(3, 4, 2), jnp.int32(7), inner)
+    want = reference(done, keys, jnp.full(n, 7, jnp.int32), jax.tree.map(lambda c: jnp.concatenate([c] * 3), inner))
     for k in want:
         np.testing.assert_array_equal(got[k].reshape(want[k].shape), want[k])
 
@@ -41,28 +49,41 @@ def test_packing_per_device_block_gives_the_same_values(monkeypatch, ended):
     monkeypatch.setattr(resets, "blocks", lambda n: 3)  # as on 3 devices: blocks of 4 entries, 1 slot each
     n = 12
     done = jnp.zeros(n).at[jnp.asarray(ended, jnp.int32)].set(1.0)
-    keys, t0 = jax.random.split(jax.random.PRNGKey(2), n), jnp.arange(n, dtype=jnp.int32)
-    fresh = jax.jit(jax.vmap(resets.masked_reset(toy_reset)))(done, keys, t0)
-    want = reference(done, keys, t0)
+    keys, t0, current = jax.random.split(jax.random.PRNGKey(2), n), jnp.arange(n, dtype=jnp.int32), current_states(n)
+    fresh = jax.jit(jax.vmap(resets.masked_reset(toy_reset)))(done, keys, t0, current)
+    want = reference(done, keys, t0, current)
     for k in want:
         np.testing.assert_array_equal(fresh[k], want[k])
 
 
 def test_an_empty_batch_resets_nothing():
-    fresh = jax.vmap(resets.masked_reset(toy_reset))(jnp.zeros(0), jnp.zeros((0, 2), jnp.uint32), jnp.zeros(0, jnp.int32))
+    fresh = jax.vmap(resets.masked_reset(toy_reset))(
+        jnp.zeros(0), jnp.zeros((0, 2), jnp.uint32), jnp.zeros(0, jnp.int32), current_states(0)
+    )
     assert fresh["x"].shape == (0, 3) and fresh["t0"].shape == (0,)
 
 
 def test_unbatched_masked_reset_branches():
     key = jax.random.PRNGKey(1)
-    fresh = resets.masked_reset(toy_reset)
-    np.testing.assert_array_equal(fresh(jnp.float32(1.0), key, jnp.int32(3))["x"], toy_reset(key, 3)["x"])
-    assert float(jnp.abs(fresh(jnp.float32(0.0), key, jnp.int32(3))["x"]).sum()) == 0.0
+    fresh, current = resets.masked_reset(toy_reset), jax.tree.map(lambda c: c[2], current_states(3))
+    np.testing.assert_array_equal(fresh(jnp.float32(1.0), key, jnp.int32(3), current)["x"], toy_reset(key, 3)["x"])
+    np.testing.assert_array_equal(fresh(jnp.float32(0.0), key, jnp.int32(3), current)["x"], current["x"])
+
+
+def test_a_current_state_unlike_the_reset_is_refused_before_compiling():
+    key, wrong = jax.random.PRNGKey(1), {"x": jnp.zeros(3), "t0": jnp.zeros((), jnp.float32)}  # t0 must be int32
+    with pytest.raises(ValueError, match="`current` must look like reset's result"):
+        resets.masked_reset(toy_reset)(jnp.float32(1.0), key, jnp.int32(3), wrong)
+    with pytest.raises(ValueError, match="`current` must look like reset's result"):
+        jax.vmap(resets.masked_reset(toy_reset))(jnp.ones(2), jax.random.split(key, 2), jnp.zeros(2, jnp.int32),
+                                                  {"x": jnp.zeros((2, 4)), "t0": jnp.zeros(2, jnp.int32)})  # fmt: skip
 
 
 def test_nested_vmap_resets_in_packed_rounds_over_the_merged_batch():
     nested = jax.vmap(jax.vmap(resets.masked_reset(toy_reset)))
-    args = (jnp.zeros((3, 4)), jax.random.split(jax.random.PRNGKey(0), 12).reshape(3, 4, 2), jnp.zeros((3, 4), jnp.int32))
+    current = jax.tree.map(lambda c: c.reshape((3, 4) + c.shape[1:]), current_states(12))
+    args = (jnp.zeros((3, 4)), jax.random.split(jax.random.PRNGKey(0), 12).reshape(3, 4, 2), jnp.zeros((3, 4), jnp.int32),
+            current)  # fmt: skip
     jaxpr = jax.make_jaxpr(nested)(*args).jaxpr
     (loop,) = _equations(jaxpr, "while")  # rounds of packed resets, at the top
     # The toy reset draws normals (erf_inv): only for the K = 2 packed slots, never for all 12 entries.
