@@ -8,6 +8,7 @@ critic (always) and the actor (unless the KL gate closes).  Iterations are a
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -64,6 +65,33 @@ def _optimizers(hp: cfg.HParams):
 
 def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
+
+
+def pack_by_dtype(tree: Any) -> tuple[tuple[jax.Array, ...], Callable[[tuple[jax.Array, ...]], Any]]:
+    """Leaves `[E, ...]` of `tree` as one `[E, F]` array per dtype, and `unpack` for their `[K, E, F]` stacks.
+
+    `unpack(stack(pack(tree)))` is `stack(tree)` exactly (concatenation and slicing only).  A `scan`
+    writes each array it stacks with one dynamic-update-slice per step, which XLA on the GPU runs
+    outside its CUDA graphs, asynchronously (profile of the rollout, 2026-12-13, BENCHMARKS.md): the
+    rollout's seven stored outputs become two writes per step.
+    """
+    leaves, treedef = jax.tree.flatten(tree)
+    n = leaves[0].shape[0]
+    groups: dict[Any, list[jax.Array]] = {}
+    layout = []  # per leaf: (dtype, offset in its group, shape after the leading axis)
+    for leaf in leaves:
+        group = groups.setdefault(leaf.dtype, [])
+        layout.append((leaf.dtype, sum(math.prod(x.shape[1:]) for x in group), leaf.shape[1:]))
+        group.append(leaf)
+    dtypes = list(groups)
+    packed = tuple(jnp.concatenate([x.reshape(n, math.prod(x.shape[1:])) for x in groups[d]], axis=1) for d in dtypes)
+
+    def unpack(stacks: tuple[jax.Array, ...]) -> Any:
+        by_dtype = dict(zip(dtypes, stacks))
+        parts = [by_dtype[d][:, :, o : o + math.prod(shape)] for d, o, shape in layout]
+        return jax.tree.unflatten(treedef, [x.reshape(x.shape[:2] + shape) for x, (_, _, shape) in zip(parts, layout)])
+
+    return packed, unpack
 
 
 def make_trainer(static: cfg.StaticConfig) -> Trainer:
@@ -170,8 +198,16 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
         key_rollout, key_epochs, key = jax.random.split(state.key, 3)
         actor_params = networks.sync_aux_head(state.actor_params)  # AuxPPO: theta' <- theta
         carry = (state.env_state, state.obs, state.normalizer, state.episodes, key_rollout)
-        step = lambda c, x: rollout_step(c, x, hp, actor_params)
-        (env_state, obs, normalizer, episodes, _), stored = lax.scan(step, carry, None, static.rollout_length)
+        unpack = []  # the stored outputs' layout, static: known once the scan has traced its body
+
+        def step(c, x):
+            c, stored = rollout_step(c, x, hp, actor_params)
+            packed, unpacker = pack_by_dtype(stored)
+            unpack[:] = [unpacker]
+            return c, packed
+
+        (env_state, obs, normalizer, episodes, _), packed = lax.scan(step, carry, None, static.rollout_length)
+        stored = unpack[0](packed)
         rolled = state.replace(
             actor_params=actor_params, env_state=env_state, obs=obs, normalizer=normalizer, episodes=episodes, key=key
         )

@@ -196,3 +196,24 @@ def test_run_returns_a_tidy_frame():
 
 def _small():
     return dict(rollout_length=256, num_minibatches=8, epochs=2, task_kwargs=(("length", 8),))
+
+
+def test_pack_by_dtype_round_trips_stacked_outputs_exactly():
+    # The rollout stores its per-step outputs packed (one array per dtype); unpacking the stack gives them back.
+    from discount_jax.train import pack_by_dtype
+
+    key = jax.random.PRNGKey(0)
+    steps = [
+        (jax.random.normal(jax.random.fold_in(key, i), (3, 5)), jnp.full((3,), i, jnp.int32),
+         jnp.zeros((3, 0)), jax.random.normal(jax.random.fold_in(key, 10 + i), (3, 2, 4)), jnp.arange(3.0) + i)
+        for i in range(4)
+    ]  # fmt: skip
+    packed = [pack_by_dtype(s)[0] for s in steps]
+    assert [p.shape for p in packed[0]] == [(3, 5 + 0 + 8 + 1), (3, 1)]  # float32 leaves, then int32
+    unpack = pack_by_dtype(steps[0])[1]
+    got = unpack(tuple(jnp.stack([p[i] for p in packed]) for i in range(2)))
+    want = jax.tree.map(lambda *xs: jnp.stack(xs), *steps)
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        assert g.dtype == w.dtype and g.shape == w.shape
+        np.testing.assert_array_equal(g, w)
