@@ -13,7 +13,11 @@ vmappable.  One `step` applies, in order:
    (a true terminal because time is in the observation);
 4. the time feature  `obs = [task_obs, t / 1000]`;
 5. auto-reset        after a terminal the next state is a *fresh* random
-   reset drawn with the state's own key (never a cached start state).
+   reset: episode `e` of an env starts from `reset(fold_in(key, e))`, a key
+   of its own (never a cached start state).  Each env holds the start state of
+   its next episode, drawn ahead (`spare`), so a batch computes its resets in
+   packed rounds once enough spares are used (`resets.masked_reset`) instead
+   of on every step where some episode ended.
 
 `branch(state, actions)` applies 1-4 (no auto-reset) for N actions from the
 same state `S_t`, leaving the main state untouched: PPO-TD-Ex's "reset the
@@ -35,6 +39,8 @@ from discount_jax import linesearch, resets
 TIME_FEATURE_SCALE = 1000.0
 DEFAULT_TIME_LIMIT = 1000
 FLIP_THRESHOLD = 0.05
+# How an episode's start state is drawn (recorded by sweeps, which resume only under the same scheme).
+START_SCHEME = "episode e from fold_in(key, e), drawn ahead"
 # "No flip" is a t0 no episode step can exceed; an int32 so it can be traced.
 NO_FLIP = int(jnp.iinfo(jnp.int32).max)
 
@@ -59,7 +65,10 @@ class EnvState:
     done: jax.Array  # 1.0 if the last transition was terminal (m = 1 - done)
     t: jax.Array  # int32 step count of `obs` inside its episode (0 at reset)
     flip_t0: jax.Array  # int32 flip step t0 (NO_FLIP: no flip)
-    key: jax.Array  # key for the next auto-reset
+    key: jax.Array  # the env's reset key: episode e starts from `fold_in(key, e)`
+    episode: jax.Array  # int32 index of the current episode (0 from `reset`)
+    spare: Any  # `(sim, obs, t)`: the start state of episode `episode + 1` where `spare_ready`
+    spare_ready: jax.Array  # bool
 
 
 class Task(Protocol):
@@ -218,22 +227,20 @@ class Env:
         return self.task.action_size
 
     def reset(self, key: jax.Array, flip_t0: jax.Array | int | None = None) -> EnvState:
-        """A fresh random start state `S_0`; `flip_t0` overrides the env's default (may be traced)."""
-        key_task, key_next = jax.random.split(key)
-        sim = self.task.reset(key_task)
-        t = jnp.zeros((), jnp.int32)
-        t0 = self.default_flip_t0 if flip_t0 is None else flip_t0
+        """A fresh random start state `S_0` (episode 0 of `key`); `flip_t0` overrides the env's default (may be traced)."""
+        t0 = jnp.asarray(self.default_flip_t0 if flip_t0 is None else flip_t0, jnp.int32)
+        sim, obs, t = self.start(key, jnp.int32(0))
         zero = jnp.zeros((), jnp.float32)
         return EnvState(
-            sim=sim,
-            obs=with_time_feature(self.task.observe(sim), t),
-            reward=zero,
-            raw_reward=zero,
-            done=zero,
-            t=t,
-            flip_t0=jnp.asarray(t0, jnp.int32),
-            key=key_next,
-        )
+            sim=sim, obs=obs, reward=zero, raw_reward=zero, done=zero, t=t, flip_t0=t0, key=key,
+            episode=jnp.zeros((), jnp.int32), spare=self.start(key, jnp.int32(1)), spare_ready=jnp.ones((), bool),
+        )  # fmt: skip
+
+    def start(self, key: jax.Array, episode: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
+        """The start state `(sim, obs, t)` of episode `episode` of the env with reset key `key`."""
+        sim = self.task.reset(jax.random.fold_in(key, episode))
+        t = jnp.zeros((), jnp.int32)
+        return sim, with_time_feature(self.task.observe(sim), t), t
 
     def _check_action(self, action: jax.Array, batch_dims: int) -> None:
         want = (self.action_size,)
@@ -261,21 +268,26 @@ class Env:
         )
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
-        """`transition`, then a fresh random reset if the transition was terminal.
+        """`transition`, then, if it was terminal, the start of the next episode `e`: `start(key, e)`.
 
-        The reset is computed only where (and when) an episode ended, also in a
-        vmapped batch (`resets.masked_reset`); its value is `reset(key_reset, t0)`
-        (to float rounding: a batch of fewer resets may compile differently).
+        An env whose episode ends takes its spare (drawn ahead); spares used are drawn
+        again in packed rounds once a block has used as many as it has reset slots
+        (`resets.masked_reset`).  An env that ends again before its spare is back is
+        reset at once.  The values do not depend on when a spare is drawn (to float
+        rounding: a batch of fewer resets may compile differently).
         """
-        key_reset, key_next = jax.random.split(state.key)
         nxt = self.transition(state, action)
-        sim, obs, t = resets.masked_reset(self._start)(nxt.done, key_reset, state.flip_t0, (nxt.sim, nxt.obs, nxt.t))
-        return nxt.replace(sim=sim, obs=obs, t=t, key=key_next)
-
-    def _start(self, key: jax.Array, flip_t0: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
-        """The parts of a fresh reset that replace a terminal state: `(sim, obs, t)`."""
-        fresh = self.reset(key, flip_t0)
-        return fresh.sim, fresh.obs, fresh.t
+        ended = nxt.done > 0.5
+        episode = state.episode + ended.astype(jnp.int32)
+        took = ended & state.spare_ready
+        urgent = ended & ~state.spare_ready  # no spare: its start is drawn now
+        ready = state.spare_ready & ~ended
+        # Draw the current episode's start where urgent, else the next one's.
+        which = jnp.where(urgent, episode, episode + 1)
+        spare, filled = resets.masked_reset(lambda e, key: self.start(key, e))(~ready, which, state.key, state.spare, urgent)
+        pick = lambda old, new, x: jnp.where(took, old, jnp.where(urgent, new, x))  # noqa: E731
+        sim, obs, t = jax.tree.map(pick, state.spare, spare, (nxt.sim, nxt.obs, nxt.t))
+        return nxt.replace(sim=sim, obs=obs, t=t, episode=episode, spare=spare, spare_ready=(ready | filled) & ~urgent)
 
     def branch(self, state: EnvState, actions: jax.Array) -> EnvState:
         """N successors of `S_t` (same `t`), one per row of `actions` [N, action_size].

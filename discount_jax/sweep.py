@@ -358,7 +358,9 @@ def run_sweeps(
 
 def _identity(experiments, scale_name: str, scale: exp_mod.Scale) -> dict:
     names = ",".join(e.name for e in experiments)
-    return {"experiment": names, "scale": scale_name, "scale_values": dataclasses.asdict(scale)}
+    # How start states are drawn changes every value: a sweep begun otherwise cannot resume (its checkpoints differ too).
+    return {"experiment": names, "scale": scale_name, "scale_values": dataclasses.asdict(scale),
+            "env_starts": envs.START_SCHEME}  # fmt: skip
 
 
 @dataclasses.dataclass
@@ -448,7 +450,7 @@ def _differences(previous: dict, now: dict) -> list[str]:
     option's default (e.g. `mjx_solver=None`), so such a sweep still resumes.  Options that change
     how values are computed but not the values (`SAME_VALUES`) may differ.
     """
-    names = [k for k in ("experiment", "scale") if previous.get(k) != now.get(k)]
+    names = [k for k in ("experiment", "scale", "env_starts") if previous.get(k) != now.get(k)]
     defaults = {f.name: f.default for f in dataclasses.fields(exp_mod.Scale) if f.default is not dataclasses.MISSING}
     old, new = previous.get("scale_values", {}), now["scale_values"]
     for key in sorted((set(old) | set(new)) - SAME_VALUES):

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from discount_jax import cli, experiment as E, merge, sweep
+from discount_jax import cli, envs, experiment as E, merge, sweep
 
 EXPERIMENT_FILE = textwrap.dedent(
     """
@@ -299,3 +299,9 @@ def test_resume_accepts_a_sweep_begun_before_an_option_existed_and_names_what_di
         sweep._prepare(tmp_path, changed, resume=True, force=False)
     with pytest.raises(ValueError, match="differs in experiment"):
         sweep._prepare(tmp_path, {**identity, "experiment": "aux"}, resume=True, force=False)
+    # A sweep begun when start states were drawn otherwise has other values (and checkpoints): it cannot resume.
+    now = sweep._identity([E.load_experiment("ppo-gamma")], "tiny", tiny)
+    assert now["env_starts"] == envs.START_SCHEME
+    (tmp_path / "sweep.json").write_text(json.dumps({k: v for k, v in now.items() if k != "env_starts"}))
+    with pytest.raises(ValueError, match="differs in env_starts"):
+        sweep._prepare(tmp_path, now, resume=True, force=False)
