@@ -249,9 +249,9 @@ def test_chunked_line_search_gives_the_same_trajectories(task):
     assert (plain.task.linesearch_chunk, chunked.task.linesearch_chunk) == (0, linesearch.DEFAULT_CHUNK)
     actions = jax.random.uniform(jax.random.PRNGKey(1), (12, 2, plain.action_size), minval=-1.0, maxval=1.0)
 
-    def rollout(env):
+    def rollout(env):  # the reset's forward runs in `reset`; the steps need no auto-reset (12 of 1000)
         state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
-        return lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), s.obs), state, actions)[1]
+        return lax.scan(lambda s, a: (jax.vmap(env.transition)(s, a), s.obs), state, actions)[1]
 
     np.testing.assert_array_equal(jax.jit(lambda: rollout(plain))(), jax.jit(lambda: rollout(chunked))())
 
