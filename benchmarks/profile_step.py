@@ -139,8 +139,8 @@ def render(report: dict[str, Any]) -> str:
         lines.append(f"| {name} | {u} | {p['wall_ms_per_step']:.3f} | {p['kernels_per_step']:.0f} "
                      f"| {p['busy_ms_per_step']:.3f} | {idle} | {p['d2h_copies_per_step']:.1f} |")  # fmt: skip
     for name, p in report["programs"].items():
-        lines += ["", f"## {name}: the ops with the most device time", "", "| where (JAX name stack) | ms per step | kernels per step |",
-                  "|---|---|---|"]  # fmt: skip
+        lines += ["", f"## {name}: the ops with the most device time", "",
+                  "| where (JAX name stack) | ms per step | kernels per step |", "|---|---|---|"]  # fmt: skip
         lines += [f"| `{t['where']}` | {t['ms_per_step']:.4f} | {t['kernels_per_step']:.1f} |" for t in p["top"]]
         lines += ["", f"{name}: the host's most frequent events (CUDA API calls, thunks)", "",
                   "| host event | per step | ms per step |", "|---|---|---|"]

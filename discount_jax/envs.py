@@ -227,7 +227,7 @@ class Env:
         return self.task.action_size
 
     def reset(self, key: jax.Array, flip_t0: jax.Array | int | None = None) -> EnvState:
-        """A fresh random start state `S_0` (episode 0 of `key`); `flip_t0` overrides the env's default (may be traced)."""
+        """A fresh start state `S_0` (episode 0 of `key`); `flip_t0` overrides the env's default (may be traced)."""
         t0 = jnp.asarray(self.default_flip_t0 if flip_t0 is None else flip_t0, jnp.int32)
         sim, obs, t = self.start(key, jnp.int32(0))
         zero = jnp.zeros((), jnp.float32)
@@ -284,7 +284,8 @@ class Env:
         ready = state.spare_ready & ~ended
         # Draw the current episode's start where urgent, else the next one's.
         which = jnp.where(urgent, episode, episode + 1)
-        spare, filled = resets.masked_reset(lambda e, key: self.start(key, e))(~ready, which, state.key, state.spare, urgent)
+        draw = resets.masked_reset(lambda e, key: self.start(key, e))
+        spare, filled = draw(~ready, which, state.key, state.spare, urgent)
         pick = lambda old, new, x: jnp.where(took, old, jnp.where(urgent, new, x))  # noqa: E731
         sim, obs, t = jax.tree.map(pick, state.spare, spare, (nxt.sim, nxt.obs, nxt.t))
         return nxt.replace(sim=sim, obs=obs, t=t, episode=episode, spare=spare, spare_ready=(ready | filled) & ~urgent)

@@ -99,7 +99,8 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[..., 
             chosen = ended & (rank >= first) & (rank < first + slots)
             index = jax.vmap(lambda c: jnp.nonzero(c, size=slots, fill_value=size)[0])(chosen)  # [B, slots]
             source = jnp.minimum(index, size - 1)
-            take = lambda x: jnp.take_along_axis(x, source.reshape(source.shape + (1,) * (x.ndim - 2)), axis=1)  # noqa: E731
+            at = lambda x: source.reshape(source.shape + (1,) * (x.ndim - 2))  # noqa: E731
+            take = lambda x: jnp.take_along_axis(x, at(x), axis=1)  # noqa: E731
             fresh = jax.vmap(jax.vmap(reset))(take(keys), take(t0))
             put = jax.vmap(lambda z, i, f: z.at[i].set(f, mode="drop"))
             return first + slots, jax.tree.map(lambda z, f: put(z, index, f), out, fresh)
@@ -116,8 +117,7 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[..., 
     @flat.def_vmap
     def flat_rule(axis_size: int, in_batched, done, keys, t0, current, urgent):
         # Another batch axis outside: merge it with the one we have and recurse.
-        done, keys, t0, urgent = (_broadcast(x, b, axis_size) for x, b in zip((done, keys, t0, urgent), in_batched[:3] + in_batched[4:]))
-        current = jax.tree.map(lambda x, b: _broadcast(x, b, axis_size), current, in_batched[3])
+        done, keys, t0, current, urgent = _broadcast_all(axis_size, in_batched, (done, keys, t0, current, urgent))
         inner = done.shape[1]  # explicit sizes: MJX states hold zero-size leaves
         merge = lambda x: x.reshape((axis_size * inner,) + x.shape[2:])  # noqa: E731
         out = flat(merge(done), merge(keys), merge(t0), jax.tree.map(merge, current), merge(urgent))
@@ -132,9 +132,7 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[..., 
 
     @fresh.def_vmap
     def fresh_rule(axis_size: int, in_batched, done, key, t0, current, urgent):
-        done, key, t0, urgent = (_broadcast(x, b, axis_size) for x, b in zip((done, key, t0, urgent), in_batched[:3] + in_batched[4:]))
-        current = jax.tree.map(lambda x, b: _broadcast(x, b, axis_size), current, in_batched[3])
-        out = flat(done, key, t0, current, urgent)
+        out = flat(*_broadcast_all(axis_size, in_batched, (done, key, t0, current, urgent)))
         return out, jax.tree.map(lambda _: True, out)
 
     return fresh
@@ -142,3 +140,8 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[..., 
 
 def _broadcast(x: jax.Array, batched: bool, size: int) -> jax.Array:
     return x if batched else jnp.broadcast_to(x, (size,) + jnp.shape(x))
+
+
+def _broadcast_all(size: int, in_batched: Any, args: tuple) -> tuple:
+    """Every argument (pytrees too) with the batch axis of length `size` in front."""
+    return tuple(jax.tree.map(lambda x, b: _broadcast(x, b, size), arg, batched) for arg, batched in zip(args, in_batched))
