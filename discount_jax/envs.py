@@ -229,11 +229,13 @@ class Env:
     def reset(self, key: jax.Array, flip_t0: jax.Array | int | None = None) -> EnvState:
         """A fresh start state `S_0` (episode 0 of `key`); `flip_t0` overrides the env's default (may be traced)."""
         t0 = jnp.asarray(self.default_flip_t0 if flip_t0 is None else flip_t0, jnp.int32)
-        sim, obs, t = self.start(key, jnp.int32(0))
+        # Episodes 0 and 1 as one batch of two: one copy of the task's reset in the program.
+        both = jax.vmap(lambda e: self.start(key, e))(jnp.arange(2, dtype=jnp.int32))
+        (sim, obs, t), spare = (jax.tree.map(lambda x: x[i], both) for i in (0, 1))
         zero = jnp.zeros((), jnp.float32)
         return EnvState(
             sim=sim, obs=obs, reward=zero, raw_reward=zero, done=zero, t=t, flip_t0=t0, key=key,
-            episode=jnp.zeros((), jnp.int32), spare=self.start(key, jnp.int32(1)), spare_ready=jnp.ones((), bool),
+            episode=jnp.zeros((), jnp.int32), spare=spare, spare_ready=jnp.ones((), bool),
         )  # fmt: skip
 
     def start(self, key: jax.Array, episode: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
