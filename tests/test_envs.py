@@ -276,3 +276,14 @@ def test_default_line_search_falls_back_to_mjx_loop_where_mjx_has_no_while_loop_
     with pytest.raises(RuntimeError, match="_while_loop_scan"):
         with linesearch.chunked_linesearch(8):
             pass
+
+
+def test_reset_is_episode_zero_and_holds_episode_one_as_its_spare():
+    env = dj.make_env("probe", length=4)
+    key = jax.random.PRNGKey(3)
+    state = jax.jit(env.reset)(key)
+    for got, want in ((state.sim, env.start(key, 0)[0]), (state.obs, env.start(key, 0)[1]), (state.spare, env.start(key, 1))):
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_array_equal(a, b)
+    assert int(state.episode) == 0 and bool(state.spare_ready)
+    assert not np.array_equal(env.start(key, 0)[1], env.start(key, 1)[1])  # two episodes, two draws
