@@ -182,12 +182,12 @@ def test_brax_ppo_runs_three_epochs_and_takes_the_warm_ones():
     assert got["shim_device_put_replicated"] == (not had_it) and hasattr(jax, "device_put_replicated") == had_it
 
 
-def _profile_step_module():
+def _benchmark_script(name: str):
     import importlib.util
     import pathlib
 
-    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "profile_step.py"
-    spec = importlib.util.spec_from_file_location("profile_step", path)
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -196,7 +196,7 @@ def _profile_step_module():
 def test_profile_step_reads_the_kernels_of_each_program_back_from_the_profiler(tmp_path):
     # The GPU tool at a tiny size on the CPU: the kernels (XLA's thunks here) of each stepping program,
     # their device time, and the ops named by their JAX source.
-    ps = _profile_step_module()
+    ps = _benchmark_script("profile_step")
     with pytest.raises(ValueError, match="each must be one of raw, transition"):
         ps.check_programs(["raw", "policy"])
     report = ps.profile("probe", 2, 4, ["raw", "env"], trace_root=str(tmp_path), log=lambda m: None)
@@ -209,3 +209,22 @@ def test_profile_step_reads_the_kernels_of_each_program_back_from_the_profiler(t
     assert env["kernels_per_step"] > raw["kernels_per_step"]
     text = ps.render(report)
     assert "| raw |" in text and "| env |" in text and "the ops with the most device time" in text
+
+
+def test_warp_latency_builds_brax_models_and_reports_fidelity_and_what_it_could_not_time():
+    # The GPU-only script's CPU side, nothing compiled: Brax's MJX solver options reach the MjModel both
+    # implementations build from, warp says why it cannot run here, and the fidelity sums are the stated ones.
+    wl = _benchmark_script("warp_latency")
+    model, n_frames = wl.brax_model("ant")
+    assert (model.opt.iterations, model.opt.ls_iterations, n_frames) == (1, 4, 5)
+    assert wl.brax_model("halfcheetah")[0].opt.ls_iterations == 50
+    assert wl.warp_available() is not None  # no warp-lang, no CUDA GPU in CI
+    x = {"start": [1.0, 3.0]}  # mean 2
+    rows = [{"impl": "jax", "x_after_1000": {**x, "perturbed": [1.0, 2.0]}},
+            {"impl": "warp", "x_after_1000": {"start": [2.0, 3.0]}}]
+    got = wl.fidelity(rows)
+    assert got == pytest.approx({"jax_mean_x": 2.0, "chaos_1e-6": 0.25, "warp_vs_jax": 0.25, "warp_mean_x": 2.5})
+    assert wl.fidelity(rows[1:]) is None
+    row = dict(impl="jax", batch=4, ms_per_env_step=2.0, env_steps_per_s=2000.0, compile_s=1.0)
+    text = wl.render({"env": "cpu", "tasks": {"ant": {"rows": [row], "missing": {"warp": "no warp"}, "fidelity": got}}})
+    assert "| ant | jax | 4 | 2.000 | 2,000 | 1.0 |" in text and "not timed: no warp" in text and "25.0 %" in text
