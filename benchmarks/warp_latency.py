@@ -65,9 +65,7 @@ def warp_available() -> str | None:
         return f"mujoco.mjx.warp: {err!r}"
     if not mjxw.WARP_INSTALLED:
         return "warp-lang is not installed"
-    if jax.default_backend() != "gpu":
-        return f"MJX's warp implementation runs on a CUDA GPU, not on {jax.default_backend()}"
-    return None
+    return None  # MJX runs warp on a CUDA GPU or on the CPU (warp-clang compiles its kernels there)
 
 
 def sizes(model: Any) -> tuple[int, int]:

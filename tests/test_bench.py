@@ -218,7 +218,7 @@ def test_warp_latency_builds_brax_models_and_reports_fidelity_and_what_it_could_
     model, n_frames = wl.brax_model("ant")
     assert (model.opt.iterations, model.opt.ls_iterations, n_frames) == (1, 4, 5)
     assert wl.brax_model("halfcheetah")[0].opt.ls_iterations == 50
-    assert wl.warp_available() is not None  # no warp-lang, no CUDA GPU in CI
+    assert wl.warp_available() is not None  # CI has no warp-lang
     x = {"start": [1.0, 3.0]}  # mean 2
     rows = [{"impl": "jax", "x_after_1000": {**x, "perturbed": [1.0, 2.0]}},
             {"impl": "warp", "x_after_1000": {"start": [2.0, 3.0]}}]
