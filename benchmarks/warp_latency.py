@@ -65,6 +65,7 @@ def warp_available() -> str | None:
         return f"mujoco.mjx.warp: {err!r}"
     if not mjxw.WARP_INSTALLED:
         return "warp-lang is not installed"
+    mjxw.warp.config.quiet = True  # not a line per kernel module it loads
     return None  # MJX runs warp on a CUDA GPU or on the CPU (warp-clang compiles its kernels there)
 
 
