@@ -46,11 +46,19 @@ OPTIONS = ("solver", "disableflags", "iterations", "ls_iterations")
 FIDELITY_STEPS = 1000
 
 
-def brax_model(task: str) -> tuple[Any, int]:
-    """Brax's MuJoCo model of `task` with the solver options Brax sets for MJX, and its n_frames."""
+def brax_env(task: str, solver: tuple[int, int] | None = None) -> Any:
+    """Brax's MJX env of `task`, with `solver` = (iterations, ls_iterations) in place of its own if given."""
     import brax.envs
 
     env = brax.envs.get_environment(task, backend="mjx")
+    if solver is not None:
+        env.sys = env.sys.tree_replace({"opt.iterations": solver[0], "opt.ls_iterations": solver[1]})
+    return env
+
+
+def brax_model(task: str, solver: tuple[int, int] | None = None) -> tuple[Any, int]:
+    """Brax's MuJoCo model of `task` with the solver options Brax sets for MJX (or `solver`), and its n_frames."""
+    env = brax_env(task, solver)
     model = env.sys.mj_model.__copy__()
     for name in OPTIONS:  # Brax sets these on its mjx.Model only; both impls here build from the MjModel
         setattr(model.opt, name, int(getattr(env.sys.opt, name)))
@@ -141,6 +149,69 @@ def time_impl(model, impl, batch, n_frames, steps, fidelity_batch) -> dict[str, 
     return row
 
 
+def warp_pipeline(model: Any, njmax: int, naconmax: int) -> Any:
+    """Brax's MJX pipeline (`brax.mjx.pipeline`: init, step) on MJX's warp implementation.
+
+    Brax's own calls `mjx.make_data(sys)`, which builds JAX data; warp's data is made from the `MjModel` with
+    its buffer sizes. Contacts stay in warp's data (Brax's `State.contact` is None): no Brax task's reward or
+    observation reads them at its defaults.
+    """
+    import types
+
+    from brax.base import Motion, Transform
+    from brax.mjx.base import State
+    from mujoco import mjx
+
+    def frames(sys, data):  # as brax.mjx.pipeline computes x, xd
+        x = Transform(pos=data.xpos[1:], rot=data.xquat[1:])
+        cvel = Motion(vel=data.cvel[1:, 3:], ang=data.cvel[1:, :3])
+        offset = Transform.create(pos=data.xpos[1:, :] - data.subtree_com[sys.body_rootid[1:]])
+        return dict(q=data.qpos, qd=data.qvel, x=x, xd=offset.vmap().do(cvel))
+
+    def init(sys, q, qd, act=None, ctrl=None, unused_debug=False):
+        data = mjx.make_data(model, impl="warp", njmax=njmax, naconmax=naconmax).replace(qpos=q, qvel=qd)
+        data = data if act is None else data.replace(act=act)
+        data = mjx.forward(sys, data if ctrl is None else data.replace(ctrl=ctrl))
+        return State(contact=None, **frames(sys, data), **data.__dict__)
+
+    def step(sys, state, act, unused_debug=False):
+        data = mjx.step(sys, state.replace(ctrl=act))
+        return data.replace(**frames(sys, data))
+
+    return types.SimpleNamespace(init=init, step=step)
+
+
+def brax_returns(task: str, batch: int, steps: int, solver: tuple[int, int] | None = None) -> dict[str, Any]:
+    """Brax's env (reward, observation, done) on warp against on JAX: `steps` env steps, same starts and actions.
+
+    No auto-reset (Brax's raw env), so the sums run past a `done` as the raw step does.
+    """
+    from mujoco import mjx
+
+    model, _ = brax_model(task, solver)
+    njmax, ncon = sizes(model)
+    envs = {impl: brax_env(task, solver) for impl in ("jax", "warp")}
+    warp = envs["warp"]
+    warp.sys = warp.sys.replace(**mjx.put_model(model, impl="warp").__dict__)
+    warp._pipeline = warp_pipeline(model, max(njmax, 1), max(ncon, 1) * batch)
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    acts = jax.random.uniform(jax.random.PRNGKey(1), (steps, batch, warp.action_size), minval=-1.0, maxval=1.0)
+    out = {}
+    for impl, env in envs.items():
+        def run(k, a, env=env):
+            state = jax.vmap(env.reset)(k)
+            last, rewards = jax.lax.scan(lambda s, x: (jax.vmap(env.step)(s, x), s.reward), state, a)
+            return rewards.sum(0), last.obs, last.done
+
+        ret, obs, done = jax.jit(run)(keys, acts)
+        out[impl] = dict(returns=np.asarray(ret).tolist(), obs=np.asarray(obs), done=np.asarray(done).tolist())
+    ret_j, ret_w = (np.asarray(out[i]["returns"]) for i in ("jax", "warp"))
+    return dict(task=task, batch=batch, steps=steps, returns_jax=ret_j.tolist(), returns_warp=ret_w.tolist(),
+                max_rel_return=float(np.max(np.abs(ret_w - ret_j) / np.maximum(np.abs(ret_j), 1e-6))),
+                max_abs_obs=float(np.max(np.abs(out["warp"]["obs"] - out["jax"]["obs"]))),
+                same_done=out["jax"]["done"] == out["warp"]["done"])  # fmt: skip
+
+
 def fidelity(rows: list[dict]) -> dict[str, float] | None:
     """Relative change of the mean root x displacement after 1000 env steps: warp vs jax, and jax's chaos."""
     got = {r["impl"]: r["x_after_1000"] for r in rows if "x_after_1000" in r}
@@ -160,6 +231,8 @@ def fidelity(rows: list[dict]) -> dict[str, float] | None:
 
 def render(report: dict[str, Any]) -> str:
     lines = ["# MuJoCo Warp against MJX (JAX): raw env step", "", report["env"], "",
+             "Solver (iterations, line-search iterations): " + ", ".join(
+                 f"{t} {e['opt_iterations']}/{e['opt_ls_iterations']}" for t, e in report["tasks"].items()), "",
              "| task | impl | batch | ms per env step | env steps/s | compile s |", "|---|---|---|---|---|---|"]  # fmt: skip
     for task, entry in report["tasks"].items():
         for r in entry["rows"]:
@@ -174,6 +247,13 @@ def render(report: dict[str, Any]) -> str:
         if f:
             warp = f"{100 * f['warp_vs_jax']:.1f} %" if "warp_vs_jax" in f else "—"
             lines.append(f"| {task} | {f['jax_mean_x']:.3f} | {warp} | {100 * f['chaos_1e-6']:.1f} % |")
+    checks = [(t, e["brax_check"]) for t, e in report["tasks"].items() if "brax_check" in e]
+    if checks:
+        lines += ["", "Brax's env on warp (`warp_pipeline`) against on JAX, batch 4, same starts and actions, no auto-reset",
+                  "", "| task | env steps | max relative return difference | max obs difference | same done |",
+                  "|---|---|---|---|---|"]  # fmt: skip
+        lines += [f"| {t} | {c['steps']} | {c['max_rel_return']:.2e} | {c['max_abs_obs']:.2e} | {c['same_done']} |"
+                  for t, c in checks]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
@@ -184,6 +264,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--impls", default="warp,jax")
     ap.add_argument("--steps", type=int, default=40, help="scan length T (divides 1000 for the fidelity run)")
     ap.add_argument("--fidelity-batch", type=int, default=1050, help="batch of the 1000-step run (0: none)")
+    ap.add_argument("--brax-check", type=int, default=0, metavar="T",
+                    help="also run Brax's env (reward, obs) on warp against JAX for T env steps at batch 4")
+    ap.add_argument("--mjx-solver", default=None, metavar="IT,LS",
+                    help="solver and line-search iterations for every task (default: Brax's own)")
     ap.add_argument("--out", default="results/warp")
     args = ap.parse_args(argv)
     batches = [int(b) for b in args.batches.split(",")]
@@ -192,6 +276,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--steps {args.steps} must divide {FIDELITY_STEPS}")
     if bad := [i for i in impls if i not in ("warp", "jax")]:
         ap.error(f"--impls: {bad} not in warp, jax")
+    solver = tuple(int(v) for v in args.mjx_solver.split(",")) if args.mjx_solver else None
+    if solver is not None and (len(solver) != 2 or min(solver) < 1):
+        ap.error(f"--mjx-solver {args.mjx_solver!r}: two integers >= 1, IT,LS")
     os.makedirs(args.out, exist_ok=True)
     why_not_warp = warp_available() if "warp" in impls else None
     dev = jax.devices()[0]
@@ -201,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
                                      f"warp-lang {warp_version}", "tasks": {}}  # fmt: skip
     for task in args.tasks.split(","):
         entry = report["tasks"][task] = {"rows": [], "missing": {}}
-        model, n_frames = brax_model(task)
+        model, n_frames = brax_model(task, solver)
         entry.update(n_frames=n_frames, **{f"opt_{n}": int(getattr(model.opt, n)) for n in OPTIONS})
         for batch in batches:
             for impl in impls:
@@ -218,6 +305,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(task, {k: v for k, v in row.items() if k != "x_after_1000"}, flush=True)
                 results.atomic_write_json(os.path.join(args.out, "warp_latency.json"), report)
         entry["fidelity"] = fidelity(entry["rows"])
+        if args.brax_check and not why_not_warp and "warp" in impls:
+            entry["brax_check"] = brax_returns(task, 4, args.brax_check, solver)
+            print(task, "brax env on warp vs jax:", {k: v for k, v in entry["brax_check"].items()
+                                                     if k.startswith(("max", "same"))}, flush=True)  # fmt: skip
         results.atomic_write_json(os.path.join(args.out, "warp_latency.json"), report)
     with open(os.path.join(args.out, "warp_latency.md"), "w") as f:
         f.write(render(report))

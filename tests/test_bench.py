@@ -226,5 +226,7 @@ def test_warp_latency_builds_brax_models_and_reports_fidelity_and_what_it_could_
     assert got == pytest.approx({"jax_mean_x": 2.0, "chaos_1e-6": 0.25, "warp_vs_jax": 0.25, "warp_mean_x": 2.5})
     assert wl.fidelity(rows[1:]) is None
     row = dict(impl="jax", batch=4, ms_per_env_step=2.0, env_steps_per_s=2000.0, compile_s=1.0)
-    text = wl.render({"env": "cpu", "tasks": {"ant": {"rows": [row], "missing": {"warp": "no warp"}, "fidelity": got}}})
+    text = wl.render({"env": "cpu", "tasks": {"ant": {"rows": [row], "missing": {"warp": "no warp"}, "fidelity": got,
+                                                   "opt_iterations": 1, "opt_ls_iterations": 4}}})
     assert "| ant | jax | 4 | 2.000 | 2,000 | 1.0 |" in text and "not timed: no warp" in text and "25.0 %" in text
+    assert "ant 1/4" in text
