@@ -142,10 +142,10 @@ def time_impl(model, impl, batch, n_frames, steps, fidelity_batch) -> dict[str, 
         for name, perturb in (("start", 0.0), ("perturbed", 1e-6)):
             if impl != "jax" and name == "perturbed":
                 continue
-            d = init(key, jnp.float32(perturb))
+            d = first = init(key, jnp.float32(perturb))
             for i in range(FIDELITY_STEPS // steps):
                 d = compiled(d, controls(model, jax.random.PRNGKey(100 + i), steps, batch))
-            row["x_after_1000"][name] = np.asarray(d.qpos[:, 0] - init(key, jnp.float32(perturb)).qpos[:, 0]).tolist()
+            row["x_after_1000"][name] = np.asarray(d.qpos[:, 0] - first.qpos[:, 0]).tolist()
     return row
 
 
