@@ -14,10 +14,8 @@ vmappable.  One `step` applies, in order:
 4. the time feature  `obs = [task_obs, t / 1000]`;
 5. auto-reset        after a terminal the next state is a *fresh* random
    reset: episode `e` of an env starts from `reset(fold_in(key, e))`, a key
-   of its own (never a cached start state).  Each env holds the start state of
-   its next episode, drawn ahead (`spare`), so a batch computes its resets in
-   packed rounds once enough spares are used (`resets.masked_reset`) instead
-   of on every step where some episode ended.
+   of its own (never a cached start state), computed only for the envs whose
+   episode ended, in packed rounds (`resets.masked_reset`).
 
 `branch(state, actions)` applies 1-4 (no auto-reset) for N actions from the
 same state `S_t`, leaving the main state untouched: PPO-TD-Ex's "reset the
@@ -40,7 +38,7 @@ TIME_FEATURE_SCALE = 1000.0
 DEFAULT_TIME_LIMIT = 1000
 FLIP_THRESHOLD = 0.05
 # How an episode's start state is drawn (recorded by sweeps, which resume only under the same scheme).
-START_SCHEME = "episode e from fold_in(key, e), drawn ahead"
+START_SCHEME = "episode e from fold_in(key, e)"
 # "No flip" is a t0 no episode step can exceed; an int32 so it can be traced.
 NO_FLIP = int(jnp.iinfo(jnp.int32).max)
 
@@ -67,8 +65,6 @@ class EnvState:
     flip_t0: jax.Array  # int32 flip step t0 (NO_FLIP: no flip)
     key: jax.Array  # the env's reset key: episode e starts from `fold_in(key, e)`
     episode: jax.Array  # int32 index of the current episode (0 from `reset`)
-    spare: Any  # `(sim, obs, t)`: the start state of episode `episode + 1` where `spare_ready`
-    spare_ready: jax.Array  # bool
 
 
 class Task(Protocol):
@@ -229,13 +225,11 @@ class Env:
     def reset(self, key: jax.Array, flip_t0: jax.Array | int | None = None) -> EnvState:
         """A fresh start state `S_0` (episode 0 of `key`); `flip_t0` overrides the env's default (may be traced)."""
         t0 = jnp.asarray(self.default_flip_t0 if flip_t0 is None else flip_t0, jnp.int32)
-        # Episodes 0 and 1 as one batch of two: one copy of the task's reset in the program.
-        both = jax.vmap(lambda e: self.start(key, e))(jnp.arange(2, dtype=jnp.int32))
-        (sim, obs, t), spare = (jax.tree.map(lambda x: x[i], both) for i in (0, 1))
+        sim, obs, t = self.start(key, jnp.int32(0))
         zero = jnp.zeros((), jnp.float32)
         return EnvState(
             sim=sim, obs=obs, reward=zero, raw_reward=zero, done=zero, t=t, flip_t0=t0, key=key,
-            episode=jnp.zeros((), jnp.int32), spare=spare, spare_ready=jnp.ones((), bool),
+            episode=jnp.zeros((), jnp.int32),
         )  # fmt: skip
 
     def start(self, key: jax.Array, episode: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
@@ -272,25 +266,15 @@ class Env:
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """`transition`, then, if it was terminal, the start of the next episode `e`: `start(key, e)`.
 
-        An env whose episode ends takes its spare (drawn ahead); spares used are drawn
-        again in packed rounds once a block has used as many as it has reset slots
-        (`resets.masked_reset`).  An env that ends again before its spare is back is
-        reset at once.  The values do not depend on when a spare is drawn (to float
-        rounding: a batch of fewer resets may compile differently).
+        The start is computed only where an episode ended, also in a vmapped batch
+        (`resets.masked_reset`); its value is `start(key, e)` (to float rounding: a
+        batch of fewer resets may compile differently).
         """
         nxt = self.transition(state, action)
-        ended = nxt.done > 0.5
-        episode = state.episode + ended.astype(jnp.int32)
-        took = ended & state.spare_ready
-        urgent = ended & ~state.spare_ready  # no spare: its start is drawn now
-        ready = state.spare_ready & ~ended
-        # Draw the current episode's start where urgent, else the next one's.
-        which = jnp.where(urgent, episode, episode + 1)
+        episode = state.episode + (nxt.done > 0.5).astype(jnp.int32)
         draw = resets.masked_reset(lambda e, key: self.start(key, e))
-        spare, filled = draw(~ready, which, state.key, state.spare, urgent)
-        pick = lambda old, new, x: jnp.where(took, old, jnp.where(urgent, new, x))  # noqa: E731
-        sim, obs, t = jax.tree.map(pick, state.spare, spare, (nxt.sim, nxt.obs, nxt.t))
-        return nxt.replace(sim=sim, obs=obs, t=t, episode=episode, spare=spare, spare_ready=(ready | filled) & ~urgent)
+        sim, obs, t = draw(nxt.done, episode, state.key, (nxt.sim, nxt.obs, nxt.t))
+        return nxt.replace(sim=sim, obs=obs, t=t, episode=episode)
 
     def branch(self, state: EnvState, actions: jax.Array) -> EnvState:
         """N successors of `S_t` (same `t`), one per row of `actions` [N, action_size].

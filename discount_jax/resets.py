@@ -1,34 +1,36 @@
-"""Fresh auto-resets computed only where needed, in packed rounds, also under (nested) `vmap`.
+"""Fresh auto-resets computed only where an episode ended, also under (nested) `vmap`.
 
-`Env.step` needs, for every env whose episode ended, a fresh random start
+`Env.step` needs, for every env whose episode just ended, a fresh random start
 state.  Written plainly — `where(done, reset(key), next)` — a batch computes a
 reset for every env at every step, because under `vmap` a `cond` on a batched
 predicate becomes a `select` that evaluates both sides.  A Brax MJX reset runs
 `mjx.forward` (solver included), which made our halfcheetah step 1.7x the raw
 one at 1050 runs on an H100 (2026-12-13, BENCHMARKS.md).
 
-`masked_reset(reset)` returns `fresh(done, key, t0, current, urgent)`, which
-gives `(reset(key, t0) where filled, current elsewhere; filled)`.  Its batching
-rule (`jax.custom_batching.custom_vmap`) merges every batch axis (envs within
-runs within a grid) into one, so the predicates below are about the whole
-batch and stay real branches:
+`masked_reset(reset)` returns `fresh(done, key, t0, current)`: `reset(key, t0)`
+where `done > 0.5`, `current` elsewhere.  Its batching rule
+(`jax.custom_batching.custom_vmap`) merges every batch axis (envs within runs
+within a grid) into one, so the predicates below are about the whole batch and
+stay real branches:
 
 - the batch is cut into one block per device (`blocks`), and in each block
-  the indices of the `done` entries are packed into `K = ceil(size / 8)`
+  the indices of the ended entries are packed into `K = ceil(size / 8)`
   slots (`nonzero(size=K)`), reset there and scattered back, K at a time,
-  in a `while` loop of `ceil(max done per block / K)` rounds.  One copy of
-  the reset's code is compiled.
-- the rounds run only when some entry is `urgent` or some block has at least
-  K `done` entries; otherwise nothing runs and `filled` is false.  `Env.step`
-  passes the envs whose spare start state was used as `done` and those that
-  need one now as `urgent`, so spares are drawn K at a time.  With
-  `urgent = done` every `done` entry is reset at once (when every env ends
-  at once, a time limit reached in step, that is 8 rounds of `n / 8` resets).
+  in a `while` loop of `ceil(max ended per block / K)` rounds: none when no
+  episode ended, one when few did.  One copy of the reset's code is compiled.
+  When every env ends at once (a time limit reached in step) that is 8
+  rounds of `n / 8` resets, once per episode.
 - the fresh states are scattered straight into `current` (the loop's carry),
-  so nothing is built for the other entries: no zero-filled batch of states
-  and no select of it afterwards.  (Profiled for ant at 150 runs on an H200,
-  2026-12-13, BENCHMARKS.md: the scatter-back, copies and a select were about
-  half of the reset's device time, its physics the other half.)
+  so nothing is built for the entries that did not end: no zero-filled batch
+  of states and no select of it afterwards.  (Profiled for ant at 150 runs on
+  an H200, 2026-12-13, BENCHMARKS.md: the scatter-back, copies and a select
+  were about half of the reset's device time, its physics the other half.)
+
+Drawing each env's next start ahead and resetting only once K of them were used
+(a "spare" per env, 2026-12-13) halved the `conditional`'s read-backs but did not
+change ant's env step on one H100 (2.170 against 2.172 ms at 150 runs, same
+machine, 2026-12-14, BENCHMARKS.md), so it was taken out again: it doubled the
+MJX state each env holds.
 
 The values are the same reset of the same key as the plain version, up to
 floating-point reassociation (XLA compiles a batch of K resets differently
@@ -59,14 +61,10 @@ def blocks(n: int) -> int:
     return devices if n % devices == 0 else 1
 
 
-def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[..., tuple[Any, jax.Array]]:
-    """`fresh(done, key, t0, current, urgent) -> (reset(key, t0) where filled else current, filled)`.
+def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.Array, jax.Array, jax.Array, Any], Any]:
+    """`fresh(done, key, t0, current)`: `reset(key, t0)` where `done`, `current` where not; see the module docstring.
 
-    `filled = done & run`: the resets run (`run`) when some entry is `urgent` (a subset of `done`),
-    or when some block has at least as many `done` entries as it has slots; otherwise the `done`
-    entries wait for a later call.  `urgent = done` resets every `done` entry at once.  Unbatched,
-    `run = done`.  `current` has the structure, shapes and dtypes of `reset`'s result (checked).
-    See the module docstring.
+    `current` has the structure, shapes and dtypes of `reset`'s result (checked).
     """
 
     def check(current: Any, key: jax.Array, t0: jax.Array, lead: tuple[int, ...] = ()) -> None:
@@ -77,12 +75,12 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[..., 
             raise ValueError(f"masked_reset: `current` must look like reset's result {want}, got {got}")
 
     @custom_vmap
-    def flat(done: jax.Array, keys: jax.Array, t0: jax.Array, current: Any, urgent: jax.Array) -> Any:
+    def flat(done: jax.Array, keys: jax.Array, t0: jax.Array, current: Any) -> Any:
         """The batched case on one merged axis of length n, packed per block of n / B entries."""
         n = done.shape[0]
         check(current, keys, t0, (n,))
         if n == 0:
-            return current, done > 0.5
+            return current
         b = blocks(n)
         size = n // b
         slots = max(1, math.ceil(size / SLOT_FRACTION))
@@ -110,29 +108,28 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[..., 
             out = lax.while_loop(lambda carry: carry[0] < jnp.max(count), reset_next, start)[1]
             return jax.tree.map(lambda y: y.reshape((n,) + y.shape[2:]), out)
 
-        # The outer branch keeps the loop (and its carry) out of the common step where nothing runs.
-        run = jnp.any(urgent > 0.5) | (jnp.max(count) >= slots)
-        return lax.cond(run, rounds, lambda current: current, current), (done > 0.5) & run
+        # The outer branch keeps the loop (and its carry) out of the common step where nothing ended.
+        return lax.cond(jnp.max(count) > 0, rounds, lambda current: current, current)
 
     @flat.def_vmap
-    def flat_rule(axis_size: int, in_batched, done, keys, t0, current, urgent):
+    def flat_rule(axis_size: int, in_batched, done, keys, t0, current):
         # Another batch axis outside: merge it with the one we have and recurse.
-        done, keys, t0, current, urgent = _broadcast_all(axis_size, in_batched, (done, keys, t0, current, urgent))
+        done, keys, t0, current = _broadcast_all(axis_size, in_batched, (done, keys, t0, current))
         inner = done.shape[1]  # explicit sizes: MJX states hold zero-size leaves
         merge = lambda x: x.reshape((axis_size * inner,) + x.shape[2:])  # noqa: E731
-        out = flat(merge(done), merge(keys), merge(t0), jax.tree.map(merge, current), merge(urgent))
+        out = flat(merge(done), merge(keys), merge(t0), jax.tree.map(merge, current))
         out = jax.tree.map(lambda y: y.reshape((axis_size, inner) + y.shape[1:]), out)
         return out, jax.tree.map(lambda _: True, out)
 
     @custom_vmap
-    def fresh(done: jax.Array, key: jax.Array, t0: jax.Array, current: Any, urgent: jax.Array) -> Any:
-        """The unbatched case: a real branch (one entry is a full block of one slot)."""
+    def fresh(done: jax.Array, key: jax.Array, t0: jax.Array, current: Any) -> Any:
+        """The unbatched case: a real branch."""
         check(current, key, t0)
-        return lax.cond(done > 0.5, lambda: reset(key, t0), lambda: current), done > 0.5
+        return lax.cond(done > 0.5, lambda: reset(key, t0), lambda: current)
 
     @fresh.def_vmap
-    def fresh_rule(axis_size: int, in_batched, done, key, t0, current, urgent):
-        out = flat(*_broadcast_all(axis_size, in_batched, (done, key, t0, current, urgent)))
+    def fresh_rule(axis_size: int, in_batched, done, key, t0, current):
+        out = flat(*_broadcast_all(axis_size, in_batched, (done, key, t0, current)))
         return out, jax.tree.map(lambda _: True, out)
 
     return fresh

@@ -278,12 +278,12 @@ def test_default_line_search_falls_back_to_mjx_loop_where_mjx_has_no_while_loop_
             pass
 
 
-def test_reset_is_episode_zero_and_holds_episode_one_as_its_spare():
+def test_reset_is_episode_zero():
     env = dj.make_env("probe", length=4)
     key = jax.random.PRNGKey(3)
     state = jax.jit(env.reset)(key)
-    for got, want in ((state.sim, env.start(key, 0)[0]), (state.obs, env.start(key, 0)[1]), (state.spare, env.start(key, 1))):
+    for got, want in ((state.sim, env.start(key, 0)[0]), (state.obs, env.start(key, 0)[1])):
         for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
             np.testing.assert_array_equal(a, b)
-    assert int(state.episode) == 0 and bool(state.spare_ready)
+    assert int(state.episode) == 0
     assert not np.array_equal(env.start(key, 0)[1], env.start(key, 1)[1])  # two episodes, two draws

@@ -31,15 +31,14 @@ def test_masked_reset_equals_resetting_everywhere(ended):
     keys = jax.random.split(jax.random.PRNGKey(0), n)
     t0 = jnp.arange(n, dtype=jnp.int32)
     current = current_states(n)
-    fresh, filled = jax.jit(jax.vmap(resets.masked_reset(toy_reset)))(done, keys, t0, current, done)
+    fresh = jax.jit(jax.vmap(resets.masked_reset(toy_reset)))(done, keys, t0, current)
     want = reference(done, keys, t0, current)
     for k in want:
         np.testing.assert_array_equal(fresh[k], want[k])
-    np.testing.assert_array_equal(filled, done > 0.5)  # urgent = done: every ended entry at once
     # Nested (runs x envs), with an unbatched t0 and a `current` batched on the inner axis only.
     inner = jax.tree.map(lambda c: c[:4], current)
-    nested = jax.vmap(jax.vmap(resets.masked_reset(toy_reset), (0, 0, None, 0, 0)), (0, 0, None, None, 0))
-    got, _ = jax.jit(nested)(done.reshape(3, 4), keys.reshape(3, 4, 2), jnp.int32(7), inner, done.reshape(3, 4))
+    nested = jax.vmap(jax.vmap(resets.masked_reset(toy_reset), (0, 0, None, 0)), (0, 0, None, None))
+    got = jax.jit(nested)(done.reshape(3, 4), keys.reshape(3, 4, 2), jnp.int32(7), inner)
     want = reference(done, keys, jnp.full(n, 7, jnp.int32), jax.tree.map(lambda c: jnp.concatenate([c] * 3), inner))
     for k in want:
         np.testing.assert_array_equal(got[k].reshape(want[k].shape), want[k])
@@ -51,60 +50,43 @@ def test_packing_per_device_block_gives_the_same_values(monkeypatch, ended):
     n = 12
     done = jnp.zeros(n).at[jnp.asarray(ended, jnp.int32)].set(1.0)
     keys, t0, current = jax.random.split(jax.random.PRNGKey(2), n), jnp.arange(n, dtype=jnp.int32), current_states(n)
-    fresh, _ = jax.jit(jax.vmap(resets.masked_reset(toy_reset)))(done, keys, t0, current, done)
+    fresh = jax.jit(jax.vmap(resets.masked_reset(toy_reset)))(done, keys, t0, current)
     want = reference(done, keys, t0, current)
     for k in want:
         np.testing.assert_array_equal(fresh[k], want[k])
 
 
 def test_an_empty_batch_resets_nothing():
-    fresh, filled = jax.vmap(resets.masked_reset(toy_reset))(
-        jnp.zeros(0), jnp.zeros((0, 2), jnp.uint32), jnp.zeros(0, jnp.int32), current_states(0), jnp.zeros(0)
+    fresh = jax.vmap(resets.masked_reset(toy_reset))(
+        jnp.zeros(0), jnp.zeros((0, 2), jnp.uint32), jnp.zeros(0, jnp.int32), current_states(0)
     )
-    assert filled.shape == (0,)
     assert fresh["x"].shape == (0, 3) and fresh["t0"].shape == (0,)
 
 
 def test_unbatched_masked_reset_branches():
     key = jax.random.PRNGKey(1)
     fresh, current = resets.masked_reset(toy_reset), jax.tree.map(lambda c: c[2], current_states(3))
-    for urgent in (0.0, 1.0):  # unbatched, an entry is a whole block of one slot: a done entry is reset now
-        out, filled = fresh(jnp.float32(1.0), key, jnp.int32(3), current, jnp.float32(urgent))
-        np.testing.assert_array_equal(out["x"], toy_reset(key, 3)["x"])
-        assert bool(filled)
-    out, filled = fresh(jnp.float32(0.0), key, jnp.int32(3), current, jnp.float32(0.0))
+    out = fresh(jnp.float32(1.0), key, jnp.int32(3), current)
+    np.testing.assert_array_equal(out["x"], toy_reset(key, 3)["x"])
+    out = fresh(jnp.float32(0.0), key, jnp.int32(3), current)
     np.testing.assert_array_equal(out["x"], current["x"])
-    assert not bool(filled)
-
-
-@pytest.mark.parametrize("ended, urgent, runs", [([0, 1], [], False), (list(range(8)), [], True), ([3], [3], True),
-                                                 ([0, 1], [1], True), ([], [], False)])  # fmt: skip
-def test_resets_that_are_not_urgent_wait_until_a_block_fills_its_slots(ended, urgent, runs):
-    n = 64  # one block of 8 slots
-    done = jnp.zeros(n).at[jnp.asarray(ended, jnp.int32)].set(1.0)
-    hurry = jnp.zeros(n).at[jnp.asarray(urgent, jnp.int32)].set(1.0)
-    keys, t0, current = jax.random.split(jax.random.PRNGKey(4), n), jnp.arange(n, dtype=jnp.int32), current_states(n)
-    fresh, filled = jax.jit(jax.vmap(resets.masked_reset(toy_reset)))(done, keys, t0, current, hurry)
-    np.testing.assert_array_equal(filled, (done > 0.5) & runs)
-    want = reference(done if runs else jnp.zeros(n), keys, t0, current)
-    for k in want:
-        np.testing.assert_array_equal(fresh[k], want[k])
+    assert "cond" in str(jax.make_jaxpr(fresh)(jnp.float32(1.0), key, jnp.int32(3), current))  # a real branch
 
 
 def test_a_current_state_unlike_the_reset_is_refused_before_compiling():
     key, wrong = jax.random.PRNGKey(1), {"x": jnp.zeros(3), "t0": jnp.zeros((), jnp.float32)}  # t0 must be int32
     with pytest.raises(ValueError, match="`current` must look like reset's result"):
-        resets.masked_reset(toy_reset)(jnp.float32(1.0), key, jnp.int32(3), wrong, jnp.float32(1.0))
+        resets.masked_reset(toy_reset)(jnp.float32(1.0), key, jnp.int32(3), wrong)
     with pytest.raises(ValueError, match="`current` must look like reset's result"):
         jax.vmap(resets.masked_reset(toy_reset))(jnp.ones(2), jax.random.split(key, 2), jnp.zeros(2, jnp.int32),
-                                                  {"x": jnp.zeros((2, 4)), "t0": jnp.zeros(2, jnp.int32)}, jnp.ones(2))  # fmt: skip
+                                                  {"x": jnp.zeros((2, 4)), "t0": jnp.zeros(2, jnp.int32)})  # fmt: skip
 
 
 def test_nested_vmap_resets_in_packed_rounds_over_the_merged_batch():
     nested = jax.vmap(jax.vmap(resets.masked_reset(toy_reset)))
     current = jax.tree.map(lambda c: c.reshape((3, 4) + c.shape[1:]), current_states(12))
     args = (jnp.zeros((3, 4)), jax.random.split(jax.random.PRNGKey(0), 12).reshape(3, 4, 2), jnp.zeros((3, 4), jnp.int32),
-            current, jnp.zeros((3, 4)))  # fmt: skip
+            current)  # fmt: skip
     jaxpr = jax.make_jaxpr(nested)(*args).jaxpr
     (loop,) = _equations(jaxpr, "while")  # rounds of packed resets, at the top
     # The toy reset draws normals (erf_inv): only for the K = 2 packed slots, never for all 12 entries.
@@ -126,17 +108,16 @@ def _equations(jaxpr, name):
 
 
 def test_env_step_under_nested_vmap_equals_the_plain_reset_everywhere():
-    # 2 x 12 envs (one block of 3 slots) with staggered episodes of 10 steps: about 2.4 end per step, so used
-    # spares wait for a round; four envs start without a spare and end at once (reset now). Every episode e
-    # still starts from start(key, e).
+    # 2 x 12 envs (one block of 3 slots), episodes of 10 steps started at staggered positions: 7 envs end on
+    # step 1 (3 rounds), 2 on step 3 (1 round), 15 on step 5 (5 rounds), none on most steps (no round); every
+    # episode e starts from start(key, e).
     env = envs.make_env("probe", length=10)
     runs, per_run = 2, 12
     keys = jax.random.split(jax.random.PRNGKey(0), runs * per_run).reshape(runs, per_run, 2)
     state = jax.vmap(jax.vmap(env.reset))(keys)
-    no_spare = jnp.arange(runs * per_run) % 6 == 3  # at position 9: they end on the first step
-    position = jnp.where(no_spare, 9, (jnp.arange(runs * per_run, dtype=jnp.int32) * 3) % 9)
-    state = state.replace(sim=state.sim.replace(position=position.reshape(runs, per_run)),
-                          spare_ready=~no_spare.reshape(runs, per_run))  # fmt: skip
+    index = jnp.arange(runs * per_run)
+    position = jnp.where(index < 7, 9, jnp.where(index < 9, 7, 5)).astype(jnp.int32)
+    state = state.replace(sim=state.sim.replace(position=position.reshape(runs, per_run)))
     step = jax.jit(jax.vmap(jax.vmap(env.step)))
 
     def plain(s, a):  # the definition: episode e of an env starts from start(key, e)
@@ -149,21 +130,13 @@ def test_env_step_under_nested_vmap_equals_the_plain_reset_everywhere():
 
     plain_step = jax.jit(jax.vmap(jax.vmap(plain)))
     ours = theirs = state
-    urgent = waited = refilled = 0
+    ended = []
     for i in range(12):
         action = jax.random.uniform(jax.random.PRNGKey(i), (runs, per_run, env.action_size), minval=-1, maxval=1)
-        before = ours
         ours, theirs = step(ours, action), plain_step(theirs, action)
         for name in ("sim", "obs", "t", "reward", "raw_reward", "done", "episode"):
             for a, b in zip(jax.tree.leaves(getattr(ours, name)), jax.tree.leaves(getattr(theirs, name))):
                 np.testing.assert_array_equal(a, b)
-        ended, had, has = (np.asarray(x) > 0.5 for x in (ours.done, before.spare_ready, ours.spare_ready))
-        urgent += int(np.sum(ended & ~had))
-        waited += int(np.sum(~has))  # spares still out after this step
-        refilled += int(np.sum(has & ~(had & ~ended)))
-        # A ready spare is the start of the env's next episode.
-        want = jax.vmap(jax.vmap(env.start))(ours.key, ours.episode + 1)
-        for a, b in zip(jax.tree.leaves(ours.spare), jax.tree.leaves(want)):
-            np.testing.assert_array_equal(np.asarray(a)[has], np.asarray(b)[has])
-    assert urgent == 4 and waited > 0 and refilled > 0  # every path ran
+        ended.append(int(np.sum(np.asarray(ours.done) > 0.5)))
+    assert ended[:5] == [7, 0, 2, 0, 15] and ended[10] == 7  # no round, one round and several
     assert int(ours.episode.min()) >= 1
