@@ -40,9 +40,8 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from discount_jax import results  # noqa: E402
+from discount_jax import mjx_warp, results  # noqa: E402
 
-OPTIONS = ("solver", "disableflags", "iterations", "ls_iterations")
 FIDELITY_STEPS = 1000
 
 
@@ -59,30 +58,16 @@ def brax_env(task: str, solver: tuple[int, int] | None = None) -> Any:
 def brax_model(task: str, solver: tuple[int, int] | None = None) -> tuple[Any, int]:
     """Brax's MuJoCo model of `task` with the solver options Brax sets for MJX (or `solver`), and its n_frames."""
     env = brax_env(task, solver)
-    model = env.sys.mj_model.__copy__()
-    for name in OPTIONS:  # Brax sets these on its mjx.Model only; both impls here build from the MjModel
-        setattr(model.opt, name, int(getattr(env.sys.opt, name)))
-    return model, int(env._n_frames)
+    return mjx_warp.mj_model(env.sys), int(env._n_frames)
 
 
 def warp_available() -> str | None:
     """None if MJX can run its warp implementation here, else why not."""
-    try:
-        import mujoco.mjx.warp as mjxw
-    except Exception as err:  # noqa: BLE001 - any import failure is the reason
-        return f"mujoco.mjx.warp: {err!r}"
-    if not mjxw.WARP_INSTALLED:
-        return "warp-lang is not installed"
-    mjxw.warp.config.quiet = True  # not a line per kernel module it loads
-    return None  # MJX runs warp on a CUDA GPU or on the CPU (warp-clang compiles its kernels there)
+    return mjx_warp.unavailable()
 
 
-def sizes(model: Any) -> tuple[int, int]:
-    """(constraint rows, contact slots) per world of MJX's JAX implementation of `model`."""
-    from mujoco import mjx
-
-    data = mjx.make_data(model, impl="jax")
-    return int(data._impl.efc_J.shape[0]), int(data._impl.contact.dist.shape[0])
+sizes = mjx_warp.sizes  # (constraint rows, contact slots) per world of MJX's JAX implementation
+warp_pipeline = mjx_warp.pipeline  # Brax's MJX pipeline on warp data (the trainer's, `mjx_impl="warp"`)
 
 
 def stepper(model: Any, impl: str, batch: int, n_frames: int, steps: int) -> tuple[Callable, Callable]:
@@ -90,7 +75,7 @@ def stepper(model: Any, impl: str, batch: int, n_frames: int, steps: int) -> tup
     from mujoco import mjx
 
     njmax, ncon = sizes(model)
-    kwargs = {} if impl == "jax" else dict(njmax=max(njmax, 1), naconmax=max(ncon, 1) * batch)
+    kwargs = {} if impl == "jax" else dict(njmax=njmax, naconmax=ncon * batch)
     mx = mjx.put_model(model, impl=impl)
 
     @jax.jit
@@ -149,51 +134,14 @@ def time_impl(model, impl, batch, n_frames, steps, fidelity_batch) -> dict[str, 
     return row
 
 
-def warp_pipeline(model: Any, njmax: int, naconmax: int) -> Any:
-    """Brax's MJX pipeline (`brax.mjx.pipeline`: init, step) on MJX's warp implementation.
-
-    Brax's own calls `mjx.make_data(sys)`, which builds JAX data; warp's data is made from the `MjModel` with
-    its buffer sizes. Contacts stay in warp's data (Brax's `State.contact` is None): no Brax task's reward or
-    observation reads them at its defaults.
-    """
-    import types
-
-    from brax.base import Motion, Transform
-    from brax.mjx.base import State
-    from mujoco import mjx
-
-    def frames(sys, data):  # as brax.mjx.pipeline computes x, xd
-        x = Transform(pos=data.xpos[1:], rot=data.xquat[1:])
-        cvel = Motion(vel=data.cvel[1:, 3:], ang=data.cvel[1:, :3])
-        offset = Transform.create(pos=data.xpos[1:, :] - data.subtree_com[sys.body_rootid[1:]])
-        return dict(q=data.qpos, qd=data.qvel, x=x, xd=offset.vmap().do(cvel))
-
-    def init(sys, q, qd, act=None, ctrl=None, unused_debug=False):
-        data = mjx.make_data(model, impl="warp", njmax=njmax, naconmax=naconmax).replace(qpos=q, qvel=qd)
-        data = data if act is None else data.replace(act=act)
-        data = mjx.forward(sys, data if ctrl is None else data.replace(ctrl=ctrl))
-        return State(contact=None, **frames(sys, data), **data.__dict__)
-
-    def step(sys, state, act, unused_debug=False):
-        data = mjx.step(sys, state.replace(ctrl=act))
-        return data.replace(**frames(sys, data))
-
-    return types.SimpleNamespace(init=init, step=step)
-
-
 def brax_returns(task: str, batch: int, steps: int, solver: tuple[int, int] | None = None) -> dict[str, Any]:
     """Brax's env (reward, observation, done) on warp against on JAX: `steps` env steps, same starts and actions.
 
     No auto-reset (Brax's raw env), so the sums run past a `done` as the raw step does.
     """
-    from mujoco import mjx
-
-    model, _ = brax_model(task, solver)
-    njmax, ncon = sizes(model)
     envs = {impl: brax_env(task, solver) for impl in ("jax", "warp")}
     warp = envs["warp"]
-    warp.sys = warp.sys.replace(**mjx.put_model(model, impl="warp").__dict__)
-    warp._pipeline = warp_pipeline(model, max(njmax, 1), max(ncon, 1) * batch)
+    mjx_warp.use_warp(warp, batch)
     keys = jax.random.split(jax.random.PRNGKey(0), batch)
     acts = jax.random.uniform(jax.random.PRNGKey(1), (steps, batch, warp.action_size), minval=-1.0, maxval=1.0)
     out = {}

@@ -87,9 +87,11 @@ def run(
     if algorithm == "ppo_td_ex":
         static_kw.setdefault("n_max", int(hp.n_extra))
     static_kw.setdefault("flip", hp_kw.get("flip_t0") is not None)
+    seed_list = resolve_seeds(seeds)
+    if static_kw.get("mjx_impl") == "warp":
+        static_kw.setdefault("warp_runs", len(seed_list))  # one program steps every seed's envs at once
     static = cfg.StaticConfig(task=task, total_steps=total_steps, **static_kw)
     cfg.check_hparams(hp, static)
-    seed_list = resolve_seeds(seeds)
     train = jax.jit(jax.vmap(make_train(static), in_axes=(None, 0)))
     start = time.perf_counter()
     _, metrics = train(cfg.as_arrays(hp), seed_keys(seed_list))

@@ -88,6 +88,7 @@ class Preset:
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
     mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
     transition: bool = False  # (a''): also time `Env.transition`, our env step without its auto-reset
+    mjx_impl: str = "jax"  # "warp": MuJoCo Warp in our programs and the raw limit (envs.make_env), opt-in
 
 
 PRESETS = {
@@ -153,22 +154,26 @@ class TaskPrograms:
     """
 
     def __init__(self, task: str, backend: str, steps: int, learn: tuple[int, int, int], max_runs: int,
-                 mjx_solver: tuple[int, int] | None = None, mjx_linesearch_chunk: int | None = None):  # fmt: skip
+                 mjx_solver: tuple[int, int] | None = None, mjx_linesearch_chunk: int | None = None,
+                 mjx_impl: str = "jax"):  # fmt: skip
         rollout_length, minibatches, epochs = learn
         self.steps = steps
         self.trace_s: dict[int, float] = {}  # R -> seconds to trace and lower the full iteration program
-        options = dict(mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk)
-        self.env = envs.make_env(task, backend=backend, **options)
+        options = dict(mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, mjx_impl=mjx_impl)
+        # On warp every program is sized for the largest R (its shared contact buffer; smaller R use part of it).
+        warp = dict(warp_runs=max_runs) if mjx_impl == "warp" else {}
+        self.env = envs.make_env(task, backend=backend, **options,
+                                 warp_worlds=max_runs if mjx_impl == "warp" else None)  # fmt: skip
         short = cfg.StaticConfig(task=task, backend=backend, total_steps=steps, rollout_length=steps,
-                                 num_minibatches=1, epochs=1, **options)  # fmt: skip
-        paper = cfg.StaticConfig(task=task, backend=backend, total_steps=rollout_length, **options,
+                                 num_minibatches=1, epochs=1, **options, **warp)  # fmt: skip
+        paper = cfg.StaticConfig(task=task, backend=backend, total_steps=rollout_length, **options, **warp,
                                  rollout_length=rollout_length, num_minibatches=minibatches, epochs=epochs)  # fmt: skip
         self.short_trainer, self.trainer = make_trainer(short), make_trainer(paper)
         keys, self.hp = _keys(max_runs), _hp_batch(max_runs)
         self.train_state = jax.jit(jax.vmap(self.trainer.init))(self.hp, keys)
         # The stepping programs start from the trainer's start states (one env per run): one compile
         # of a reset instead of three.
-        self.env_state = jax.tree.map(lambda x: x[:, 0], self.train_state.env_state)
+        self.env_state = self.env.map_per_world(lambda x: x[:, 0], self.train_state.env_state)
         self.sim = self.env_state.sim
         # The update phase runs on a batch of the paper's shape (its values do not change the work done).
         self.batch = _synthetic_batch(jax.eval_shape(jax.vmap(self.trainer.rollout), self.train_state, self.hp)[1])
@@ -182,7 +187,7 @@ class TaskPrograms:
         `transition` adds (a''): our step without the auto-reset, which splits our env's cost over the
         raw step into the wrapper's own work and the reset's `conditional`.
         """
-        env, head = self.env, lambda tree: jax.tree.map(lambda x: x[:runs], tree)  # noqa: E731
+        env, head = self.env, lambda tree: self.env.map_per_world(lambda x: x[:runs], tree)  # noqa: E731
         actions = jax.random.uniform(jax.random.PRNGKey(1), (self.steps, runs, env.action_size), minval=-1.0,
                                      maxval=1.0)  # fmt: skip
 
@@ -231,10 +236,10 @@ def _synthetic_batch(shapes):
 
 def ours_at_brax_config(task: str, brax: BraxConfig, backend: str, reps: int,
                         mjx_solver: tuple[int, int] | None = None,
-                        mjx_linesearch_chunk: int | None = None) -> dict[str, Any]:  # fmt: skip
+                        mjx_linesearch_chunk: int | None = None, mjx_impl: str = "jax") -> dict[str, Any]:  # fmt: skip
     """Our trainer at Brax's configuration: `num_envs` envs, GAE, the same transitions and minibatches."""
     static = cfg.StaticConfig(
-        task=task, backend=backend, mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk,
+        task=task, backend=backend, mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, mjx_impl=mjx_impl,
         num_envs=brax.num_envs, rollout_length=brax.rollout_length, total_steps=brax.steps_per_iteration,
         num_minibatches=brax.num_minibatches, epochs=brax.updates_per_batch,
     )  # fmt: skip
@@ -335,7 +340,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
                     log(f"deadline: {task} and the tasks after it not traced")
                     break
                 builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs), preset.mjx_solver,
-                                       preset.mjx_linesearch_chunk)  # fmt: skip
+                                       preset.mjx_linesearch_chunk, preset.mjx_impl)  # fmt: skip
                 builders[task] = builder
                 for runs in preset.runs:
                     progs = builder.programs(runs, (task, runs) in full_at, preset.transition)
@@ -399,7 +404,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
             continue
         entry = {"task": task, **dataclasses.asdict(preset.brax)}
         entry["ours"] = ours_at_brax_config(task, preset.brax, backend, preset.reps, preset.mjx_solver,
-                                            preset.mjx_linesearch_chunk)  # fmt: skip
+                                            preset.mjx_linesearch_chunk, preset.mjx_impl)  # fmt: skip
         log(f"{task} ours at Brax's configuration: {entry['ours']['steps_per_s']:.0f} steps/s")
         update()
         try:
@@ -559,7 +564,16 @@ def _solver_note(mjx_solver: Any) -> str:
             " programs and the raw limit; Brax's own trainer (f) keeps its task defaults.")
 
 
-def _linesearch_note(chunk: Any) -> str:
+def _impl_note(impl: Any) -> str:
+    if impl != "warp":
+        return ""
+    return (" MuJoCo Warp (`--mjx-impl warp`, opt-in) in our programs and the raw limit, its contact buffer sized for"
+            " the largest R; Brax's own trainer (f) keeps MJX's JAX implementation.")
+
+
+def _linesearch_note(chunk: Any, impl: Any = "jax") -> str:
+    if impl == "warp":
+        return ""
     if chunk == 0:
         return " MJX's own line-search loop (`--mjx-linesearch-chunk 0`) in our programs and the raw limit."
     chunk = linesearch.DEFAULT_CHUNK if chunk is None else chunk
@@ -583,7 +597,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         f"brax {v.get('brax')}, mujoco {v.get('mujoco')}, mujoco-mjx {v.get('mujoco-mjx')}; "
         f"T = {report['preset']['steps']} steps per stepping program, median of {report['preset']['reps']}."
         + _solver_note(report["preset"].get("mjx_solver"))
-        + _linesearch_note(report["preset"].get("mjx_linesearch_chunk")),
+        + _linesearch_note(report["preset"].get("mjx_linesearch_chunk"), report["preset"].get("mjx_impl"))
+        + _impl_note(report["preset"].get("mjx_impl")),
         "",
         "| task | R | (a) raw MJX ms/step | raw steps/s | our env ms/step | (c) rollout ms/step | (c) learn ms/iter "
         "| (b) trainer steps/s | (b)/(a) | (a0) MJX's own line search ms/step | (b)/(a0) |",
@@ -657,6 +672,7 @@ def _add_bench(sub) -> None:
     p.add_argument("--dump-hlo", action="store_true", help="write the stepping programs' optimised HLO to OUT/hlo")
     cli.add_mjx_solver(p)
     cli.add_mjx_linesearch_chunk(p)
+    cli.add_mjx_impl(p)
 
 
 def preset_from_args(args) -> Preset:
@@ -683,7 +699,9 @@ def preset_from_args(args) -> Preset:
     if args.transition:
         changes["transition"] = True
     solver, chunk = getattr(args, "mjx_solver", None), getattr(args, "mjx_linesearch_chunk", None)
-    envs.check_mjx_options(changes.get("tasks", preset.tasks), args.backend, solver, chunk)
+    impl = getattr(args, "mjx_impl", "jax")
+    envs.check_mjx_options(changes.get("tasks", preset.tasks), args.backend, solver, chunk, impl)
+    changes["mjx_impl"] = impl
     if solver is not None:
         changes["mjx_solver"] = tuple(solver)
     if chunk is not None:

@@ -25,6 +25,7 @@ def _add_train(sub) -> None:
     p.add_argument("--backend", default="mjx")
     add_mjx_solver(p)
     add_mjx_linesearch_chunk(p)
+    add_mjx_impl(p)
     p.add_argument("--gamma-actor", type=float, default=1.0)
     p.add_argument("--gamma-critic", type=float, default=0.99)
     p.add_argument("--gamma", type=float, default=None, help="objective discount (default: gamma-critic)")
@@ -61,6 +62,13 @@ def add_mjx_linesearch_chunk(parser: argparse.ArgumentParser) -> None:
                              f"(same values; default {linesearch.DEFAULT_CHUNK}; 0: MJX's own loop)")  # fmt: skip
 
 
+def add_mjx_impl(parser: argparse.ArgumentParser) -> None:
+    """`--mjx-impl jax|warp` (train and bench): MuJoCo Warp is opt-in and needs warp-lang."""
+    parser.add_argument("--mjx-impl", choices=envs.MJX_IMPLS, default="jax",
+                        help="MJX's implementation of the MuJoCo tasks: jax (the default) or warp "
+                             "(MuJoCo Warp, opt-in, needs warp-lang; the same physics for the 4/50-solver tasks)")  # fmt: skip
+
+
 def _train(args: argparse.Namespace) -> int:
     from discount_jax import api, results
 
@@ -79,6 +87,8 @@ def _train(args: argparse.Namespace) -> int:
         options["mjx_solver"] = args.mjx_solver
     if args.mjx_linesearch_chunk is not None:
         options["mjx_linesearch_chunk"] = args.mjx_linesearch_chunk
+    if args.mjx_impl != "jax":
+        options["mjx_impl"] = args.mjx_impl
     start = time.perf_counter()
     frame = api.run(args.task, algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)
     results.atomic_write_table(out / f"results.{args.format}", frame)

@@ -51,6 +51,8 @@ class StaticConfig:
     task_kwargs: tuple[tuple[str, Any], ...] = ()
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change, see envs.make_env
     mjx_linesearch_chunk: int | None = None  # same physics; None: the default chunk, 0: MJX's loop (envs.make_env)
+    mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env, mjx_warp.py)
+    warp_runs: int = 1  # on warp: the runs the program vmaps over (sizes its shared contact buffer)
 
     def __post_init__(self) -> None:
         if self.task not in envs.TASKS:
@@ -79,6 +81,8 @@ class StaticConfig:
                 object.__setattr__(self, "mjx_solver", tuple(self.mjx_solver))
         if self.mjx_linesearch_chunk is not None:
             envs.check_mjx_linesearch_chunk(self.task, self.backend, self.mjx_linesearch_chunk)
+        _check_int("warp_runs", self.warp_runs, low=1)
+        envs.check_mjx_impl(self.task, self.backend, self.mjx_impl, self.warp_worlds, self.mjx_linesearch_chunk)
         if not self.hidden_sizes or any(not isinstance(h, int) or h < 1 for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be a non-empty tuple of positive integers, got {self.hidden_sizes!r}")
 
@@ -98,8 +102,16 @@ class StaticConfig:
     def make_env(self) -> envs.Env:
         return envs.make_env(
             self.task, backend=self.backend, time_limit=self.time_limit, mjx_solver=self.mjx_solver,
-            mjx_linesearch_chunk=self.mjx_linesearch_chunk, **dict(self.task_kwargs),
+            mjx_linesearch_chunk=self.mjx_linesearch_chunk, mjx_impl=self.mjx_impl,
+            warp_worlds=self.warp_worlds, **dict(self.task_kwargs),
         )  # fmt: skip
+
+    @property
+    def warp_worlds(self) -> int | None:
+        """On warp, the worlds one step of the program runs at once: runs x envs x TD-Ex successors."""
+        if self.mjx_impl != "warp":
+            return None
+        return self.warp_runs * self.num_envs * max(1, self.n_max)
 
 
 def _check_int(name: str, value: Any, *, low: int) -> None:

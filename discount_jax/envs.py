@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from discount_jax import linesearch, resets
+from discount_jax import linesearch, mjx_warp, resets
 
 TIME_FEATURE_SCALE = 1000.0
 DEFAULT_TIME_LIMIT = 1000
@@ -46,6 +46,7 @@ MUJOCO_TASKS = ("halfcheetah", "walker2d", "hopper", "ant", "humanoid", "humanoi
 PROBE_TASKS = ("probe",)
 TASKS = MUJOCO_TASKS + PROBE_TASKS
 BACKENDS = ("mjx", "generalized", "positional", "spring")
+MJX_IMPLS = ("jax", "warp")  # MJX's implementations; warp is opt-in (mjx_warp.py)
 
 
 @struct.dataclass
@@ -125,7 +126,8 @@ class BraxTask:
     """
 
     def __init__(self, name: str, backend: str, mjx_solver: tuple[int, int] | None = None,
-                 mjx_linesearch_chunk: int = 0, **kwargs: Any):  # fmt: skip
+                 mjx_linesearch_chunk: int = 0, mjx_impl: str = "jax", warp_worlds: int = 1,
+                 **kwargs: Any):  # fmt: skip
         from brax import envs as brax_envs
 
         self.name = name
@@ -138,6 +140,10 @@ class BraxTask:
             self.brax_env.sys = self.brax_env.sys.tree_replace(
                 {"opt.iterations": iterations, "opt.ls_iterations": ls_iterations}
             )
+        # On warp, the worlds one program steps at once (its shared contact buffer is sized for them).
+        self.worlds = warp_worlds if mjx_impl == "warp" else None
+        if mjx_impl == "warp":
+            mjx_warp.use_warp(self.brax_env, warp_worlds)
         # Brax's `observation_size` runs a reset eagerly; the shape alone is enough.
         shape = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape
         self.observation_size = int(shape[-1])
@@ -159,6 +165,14 @@ class BraxTask:
 
     def observe(self, sim: Any) -> jax.Array:
         return sim.obs
+
+    def per_world(self, tree: Any) -> Any:
+        """`tree` without the fields all worlds share (warp's contact buffer; none on JAX)."""
+        return tree if self.worlds is None else mjx_warp.per_world(tree)
+
+    def with_shared(self, tree: Any, shared_from: Any) -> Any:
+        """`per_world`'s inverse, the shared fields taken from `shared_from`."""
+        return tree if self.worlds is None else mjx_warp.with_shared(tree, shared_from)
 
 
 @struct.dataclass
@@ -271,10 +285,28 @@ class Env:
         batch of fewer resets may compile differently).
         """
         nxt = self.transition(state, action)
-        episode = state.episode + (nxt.done > 0.5).astype(jnp.int32)
-        draw = resets.masked_reset(lambda e, key: self.start(key, e))
-        sim, obs, t = draw(nxt.done, episode, state.key, (nxt.sim, nxt.obs, nxt.t))
+        done = self._check_worlds(nxt.done, "step")
+        episode = state.episode + (done > 0.5).astype(jnp.int32)
+        # On warp the contact buffer is shared by all worlds and rebuilt by each step: no reset touches it.
+        per_world, with_shared = (getattr(self.task, name, _keep) for name in ("per_world", "with_shared"))
+        draw = resets.masked_reset(lambda e, key: per_world(self.start(key, e)))
+        current = (nxt.sim, nxt.obs, nxt.t)
+        sim, obs, t = with_shared(draw(done, episode, state.key, per_world(current)), current)
         return nxt.replace(sim=sim, obs=obs, t=t, episode=episode)
+
+    def map_per_world(self, fn: Any, tree: Any) -> Any:
+        """`jax.tree.map(fn, tree)` for a tree holding env states, leaving warp's shared fields as they are."""
+        per_world, with_shared = (getattr(self.task, name, _keep) for name in ("per_world", "with_shared"))
+        return with_shared(jax.tree.map(fn, per_world(tree)), tree)
+
+    def _check_worlds(self, done: jax.Array, what: str) -> jax.Array:
+        """`done`, after refusing (while tracing) a batch of more worlds than warp's buffers were made for."""
+        worlds = getattr(self.task, "worlds", None)
+        if worlds is None:
+            return done
+        message = (f"{self.task_name} on warp: this program's {what} runs {{n}} worlds at once, but the env was "
+                   f"built for warp_worlds={worlds} (runs x envs per run x TD-Ex successors); build it with more")  # fmt: skip
+        return resets.batch_at_most(worlds, message)(done)
 
     def branch(self, state: EnvState, actions: jax.Array) -> EnvState:
         """N successors of `S_t` (same `t`), one per row of `actions` [N, action_size].
@@ -283,7 +315,13 @@ class Env:
         input of a pure function).  Leaves of the result have a leading axis N.
         """
         self._check_action(actions, 1)
-        return jax.vmap(self.transition, in_axes=(None, 0))(state, actions)
+        successors = jax.vmap(self.transition, in_axes=(None, 0))(state, actions)
+        # Checked inside a vmap over the N successors: their worlds count with the batch's.
+        return successors.replace(done=jax.vmap(lambda d: self._check_worlds(d, "branch"))(successors.done))
+
+
+def _keep(tree: Any, *unused: Any) -> Any:
+    return tree
 
 
 def check_mjx_solver(task: str, backend: str, mjx_solver: Any) -> None:
@@ -307,13 +345,34 @@ def check_mjx_linesearch_chunk(task: str, backend: str, chunk: Any) -> None:
     linesearch.check_chunk(chunk)
 
 
-def check_mjx_options(tasks: Any, backend: str, mjx_solver: Any = None, mjx_linesearch_chunk: Any = None) -> None:
+def check_mjx_impl(task: str, backend: str, mjx_impl: Any, warp_worlds: Any = None, chunk: Any = None) -> None:
+    """`mjx_impl` is one of MJX_IMPLS; "warp" needs a MuJoCo task on mjx, `warp_worlds` >= 1, no line-search chunk."""
+    if mjx_impl not in MJX_IMPLS:
+        raise ValueError(f"unknown mjx_impl {mjx_impl!r}; allowed: {', '.join(MJX_IMPLS)}")
+    if mjx_impl == "jax":
+        if warp_worlds is not None:
+            raise ValueError(f"warp_worlds applies to mjx_impl='warp' only, got warp_worlds={warp_worlds!r}")
+        return
+    if backend != "mjx" or task not in MUJOCO_TASKS:
+        raise ValueError(f"mjx_impl='warp' applies to the MuJoCo tasks on the mjx backend, got {task!r} on {backend!r}")
+    if isinstance(warp_worlds, bool) or not isinstance(warp_worlds, int) or warp_worlds < 1:
+        raise ValueError(f"mjx_impl='warp' needs warp_worlds, the worlds stepped at once (an integer >= 1), got {warp_worlds!r}")
+    if chunk:
+        raise ValueError(f"mjx_linesearch_chunk={chunk!r} is MJX's JAX solver's; with mjx_impl='warp' leave it unset or 0")
+    why = mjx_warp.unavailable()
+    if why is not None:
+        raise ValueError(f"mjx_impl='warp' needs MuJoCo Warp: {why}")
+
+
+def check_mjx_options(tasks: Any, backend: str, mjx_solver: Any = None, mjx_linesearch_chunk: Any = None,
+                      mjx_impl: str = "jax") -> None:  # fmt: skip
     """The MJX options, checked for every task a command will run, before anything compiles."""
     for task in tasks:
         if mjx_solver is not None:
             check_mjx_solver(task, backend, mjx_solver)
-        if mjx_linesearch_chunk is not None:
+        if mjx_linesearch_chunk is not None and mjx_impl == "jax":
             check_mjx_linesearch_chunk(task, backend, mjx_linesearch_chunk)
+        check_mjx_impl(task, backend, mjx_impl, 1 if mjx_impl == "warp" else None, mjx_linesearch_chunk)
 
 
 def make_env(
@@ -324,6 +383,8 @@ def make_env(
     time_limit: int = DEFAULT_TIME_LIMIT,
     mjx_solver: tuple[int, int] | None = None,
     mjx_linesearch_chunk: int | None = None,
+    mjx_impl: str = "jax",
+    warp_worlds: int | None = None,
     **task_kwargs: Any,
 ) -> Env:
     """The wrapped environment for `task` (SPEC §1).
@@ -340,7 +401,11 @@ def make_env(
     done: the same values (tested bit for bit), fewer idle iterations under
     vmap.  None (the default) is `linesearch.DEFAULT_CHUNK` on the MuJoCo
     tasks on mjx (2.3x faster halfcheetah steps at 1050 envs on an H100,
-    2026-12-13); 0 is MJX's own 50-step loop.
+    2026-12-13); 0 is MJX's own 50-step loop.  `mjx_impl="warp"` runs the
+    task on MuJoCo Warp (opt-in, needs `warp-lang`; `mjx_warp.py`), sized
+    for `warp_worlds` worlds stepped at once (runs x envs per run x TD-Ex
+    successors; a program that steps more is refused while tracing).  The
+    chunked line search is MJX's JAX solver's, so warp takes none.
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")
@@ -354,7 +419,10 @@ def make_env(
         task_kwargs["mjx_solver"] = tuple(mjx_solver)
     if mjx_linesearch_chunk is not None:
         check_mjx_linesearch_chunk(task, backend, mjx_linesearch_chunk)
-    if task in MUJOCO_TASKS and backend == "mjx":
+    check_mjx_impl(task, backend, mjx_impl, warp_worlds, mjx_linesearch_chunk)
+    if mjx_impl == "warp":
+        task_kwargs.update(mjx_impl="warp", warp_worlds=warp_worlds, mjx_linesearch_chunk=0)
+    elif task in MUJOCO_TASKS and backend == "mjx":
         task_kwargs["mjx_linesearch_chunk"] = linesearch.resolve_chunk(mjx_linesearch_chunk)
     if task == "probe":
         raw = ProbeTask(**task_kwargs)

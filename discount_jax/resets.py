@@ -135,6 +135,40 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.
     return fresh
 
 
+def batch_at_most(limit: int, message: str) -> Callable[[jax.Array], jax.Array]:
+    """An identity on arrays that raises `ValueError(message.format(n=n))`, while tracing, if the array's
+    batch axes (all of them, nested `vmap`s merged) hold `n > limit` entries.  Unbatched, `n` = 1.
+
+    Only the axes the array is batched on are seen (JAX calls an unbatched function once), so pass a value
+    that depends on every batched input, as `Env` passes `done`."""
+
+    def refuse(n: int) -> None:
+        if n > limit:
+            raise ValueError(message.format(n=n))
+
+    @custom_vmap
+    def flat(x: jax.Array) -> jax.Array:
+        refuse(x.shape[0])
+        return x
+
+    @flat.def_vmap
+    def flat_rule(axis_size: int, in_batched, x):
+        (x,) = _broadcast_all(axis_size, in_batched, (x,))
+        merged = flat(x.reshape((axis_size * x.shape[1],) + x.shape[2:]))
+        return merged.reshape(x.shape), True
+
+    @custom_vmap
+    def one(x: jax.Array) -> jax.Array:
+        refuse(1)
+        return x
+
+    @one.def_vmap
+    def one_rule(axis_size: int, in_batched, x):
+        return flat(*_broadcast_all(axis_size, in_batched, (x,))), True
+
+    return one
+
+
 def _broadcast(x: jax.Array, batched: bool, size: int) -> jax.Array:
     return x if batched else jnp.broadcast_to(x, (size,) + jnp.shape(x))
 

@@ -213,12 +213,12 @@ def test_profile_step_reads_the_kernels_of_each_program_back_from_the_profiler(t
 
 def test_warp_latency_builds_brax_models_and_reports_fidelity_and_what_it_could_not_time():
     # The GPU-only script's CPU side, nothing compiled: Brax's MJX solver options reach the MjModel both
-    # implementations build from, warp says why it cannot run here, and the fidelity sums are the stated ones.
+    # implementations build from, warp runs here (the test extra installs it), and the fidelity sums are the stated ones.
     wl = _benchmark_script("warp_latency")
     model, n_frames = wl.brax_model("ant")
     assert (model.opt.iterations, model.opt.ls_iterations, n_frames) == (1, 4, 5)
     assert wl.brax_model("halfcheetah")[0].opt.ls_iterations == 50
-    assert wl.warp_available() is not None  # CI has no warp-lang
+    assert wl.warp_available() is None  # the test extra installs warp-lang (it runs on the CPU)
     x = {"start": [1.0, 3.0]}  # mean 2
     rows = [{"impl": "jax", "x_after_1000": {**x, "perturbed": [1.0, 2.0]}},
             {"impl": "warp", "x_after_1000": {"start": [2.0, 3.0]}}]

@@ -1,5 +1,7 @@
 """SPEC §1: the tasks and the transforms (time feature, limit, flip, auto-reset, branch)."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 from jax import lax
@@ -8,6 +10,10 @@ import pytest
 
 import discount_jax as dj
 from discount_jax import envs, linesearch
+
+# Warp against JAX over the 12 halfcheetah steps below (CPU, 2026-12-14, max abs difference measured): qpos 1.9e-6,
+# rewards 5.7e-6, observations 1.7e-4 (velocities up to 16).
+TOL_WARP = {"qpos": 2e-5, "reward": 5e-5, "obs": 2e-3}
 
 
 @pytest.mark.parametrize(
@@ -287,3 +293,87 @@ def test_reset_is_episode_zero():
             np.testing.assert_array_equal(a, b)
     assert int(state.episode) == 0
     assert not np.array_equal(env.start(key, 0)[1], env.start(key, 1)[1])  # two episodes, two draws
+
+
+@pytest.fixture(scope="module")
+def cheetah_rollout_on_warp():
+    """The `cheetah_rollout` program on MuJoCo Warp: 2 envs, each step branching into 2 (4 worlds at once)."""
+    env = dj.make_env("halfcheetah", time_limit=5, flip_t0=2, mjx_impl="warp", warp_worlds=4)
+
+    def rollout(key):
+        state = env.reset(key)
+        actions = jax.random.uniform(jax.random.PRNGKey(0), (12, env.action_size), minval=-1, maxval=1)
+
+        def step(s, a):
+            branched = env.branch(s, jnp.stack([a, -a]))
+            nxt = env.step(s, a)
+            return nxt, (s.t, s.sim.pipeline_state.qpos, branched, nxt)
+
+        return jax.lax.scan(step, state, actions)[1]
+
+    keys = jax.random.split(jax.random.PRNGKey(9), 2)
+    return env, rollout, keys, jax.device_get(jax.jit(jax.vmap(rollout))(keys))
+
+
+def test_warp_env_is_the_jax_env_with_resets_and_branches(cheetah_rollout, cheetah_rollout_on_warp):
+    # The same MuJoCo physics in another float32 implementation (BENCHMARKS.md "MuJoCo Warp"): over 12 steps in
+    # episodes of 5 (two auto-resets in packed rounds, warp's shared contact buffer left alone) and 2 branches per
+    # step, warp gives JAX's values to float32 rounding.
+    _, (t, qpos, branched, nxt) = cheetah_rollout
+    _, _, _, (t_w, qpos_w, branched_w, nxt_w) = cheetah_rollout_on_warp
+    np.testing.assert_array_equal(t_w, t)
+    np.testing.assert_array_equal(nxt_w.done, nxt.done)
+    np.testing.assert_array_equal(nxt_w.episode, nxt.episode)
+    np.testing.assert_allclose(qpos_w, qpos, rtol=0, atol=TOL_WARP["qpos"])
+    np.testing.assert_allclose(nxt_w.obs, nxt.obs, rtol=0, atol=TOL_WARP["obs"])
+    np.testing.assert_allclose(nxt_w.reward, nxt.reward, rtol=0, atol=TOL_WARP["reward"])
+    np.testing.assert_allclose(branched_w.obs, branched.obs, rtol=0, atol=TOL_WARP["obs"])
+    np.testing.assert_allclose(branched_w.raw_reward, branched.raw_reward, rtol=0, atol=TOL_WARP["reward"])
+
+
+def test_warp_refuses_more_worlds_than_its_buffers_hold_before_compiling(cheetah_rollout_on_warp):
+    env, rollout, keys, _ = cheetah_rollout_on_warp  # built for 4 worlds: 2 envs x 2 branches
+    three = jax.random.split(jax.random.PRNGKey(1), 3)
+    with pytest.raises(ValueError, match="branch runs 6 worlds at once, but the env was built for warp_worlds=4"):
+        jax.jit(jax.vmap(rollout)).lower(three)
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), 6))
+    with pytest.raises(ValueError, match="step runs 6 worlds at once"):
+        jax.jit(jax.vmap(env.step)).lower(state, jnp.zeros((6, env.action_size)))
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(task="halfcheetah", mjx_impl="wrap"), "unknown mjx_impl 'wrap'; allowed: jax, warp"),
+    (dict(task="probe", mjx_impl="warp", warp_worlds=1), "MuJoCo tasks on the mjx backend, got 'probe'"),
+    (dict(task="halfcheetah", mjx_impl="warp"), "needs warp_worlds"),
+    (dict(task="halfcheetah", mjx_impl="warp", warp_worlds=0), "needs warp_worlds"),
+    (dict(task="halfcheetah", mjx_impl="warp", warp_worlds=2, mjx_linesearch_chunk=8), "leave it unset or 0"),
+    (dict(task="halfcheetah", warp_worlds=2), "warp_worlds applies to mjx_impl='warp' only"),
+])  # fmt: skip
+def test_bad_mjx_impl_options_are_refused_with_the_value(kwargs, match):
+    task = kwargs.pop("task")
+    with pytest.raises(ValueError, match=re.escape(match)):
+        dj.make_env(task, **kwargs)
+
+
+def test_trainer_on_warp_is_sized_for_its_seeds_and_td_ex_branches():
+    # 2 seeds x 1 env x 2 successors = 4 worlds: `run` sizes warp's buffers from the seeds, StaticConfig from
+    # warp_runs; one run fewer is refused while tracing.
+    kw = dict(algorithm="ppo_td_ex", n_extra=2, rollout_length=8, num_minibatches=2, epochs=1, mjx_impl="warp")
+    frame = dj.run("halfcheetah", seeds=2, total_steps=16, time_limit=5, **kw)
+    assert frame.attrs["static"]["warp_runs"] == 2 and len(frame) == 4
+    assert np.all(np.isfinite(frame.actor_loss)) and np.all(frame.episode_length == 5)
+    with pytest.raises(ValueError, match="runs 4 worlds at once, but the env was built for warp_worlds=2"):
+        dj.run("halfcheetah", seeds=2, total_steps=16, time_limit=5, warp_runs=1, **kw)
+
+
+def test_slicing_a_batch_of_warp_states_keeps_the_shared_contact_buffer(cheetah_rollout_on_warp):
+    # `bench` slices its start states per R: the per-world fields are cut, the buffer all worlds share is kept
+    # whole (warp checks its size), and the sliced batch steps as the first envs of the full one do.
+    env = cheetah_rollout_on_warp[0]
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(2), 4))
+    dist = state.sim.pipeline_state._impl.contact__dist
+    two = env.map_per_world(lambda x: x[:2], state)
+    assert two.obs.shape[0] == 2 and two.sim.pipeline_state._impl.contact__dist.shape == dist.shape == (dist.shape[0],)
+    actions = jax.random.uniform(jax.random.PRNGKey(3), (4, env.action_size), minval=-1, maxval=1)
+    step = jax.jit(jax.vmap(env.step))
+    np.testing.assert_allclose(step(two, actions[:2]).obs, step(state, actions).obs[:2], rtol=0, atol=1e-5)

@@ -140,3 +140,16 @@ def test_env_step_under_nested_vmap_equals_the_plain_reset_everywhere():
         ended.append(int(np.sum(np.asarray(ours.done) > 0.5)))
     assert ended[:5] == [7, 0, 2, 0, 15] and ended[10] == 7  # no round, one round and several
     assert int(ours.episode.min()) >= 1
+
+
+def test_batch_at_most_counts_every_vmap_axis_while_tracing():
+    check = resets.batch_at_most(12, "{n} worlds")
+    x = jnp.arange(12.0).reshape(3, 4)
+    np.testing.assert_array_equal(jax.jit(jax.vmap(jax.vmap(check)))(x), x)  # 3 x 4 = 12: allowed, an identity
+    assert float(check(jnp.float32(2.0))) == 2.0  # unbatched: one world
+    with pytest.raises(ValueError, match="^13 worlds"):
+        jax.jit(jax.vmap(check)).lower(jnp.zeros(13))
+    with pytest.raises(ValueError, match="^24 worlds"):  # as in Env.branch: successors of each env
+        jax.vmap(lambda y: jax.vmap(check)(y + jnp.zeros(2)))(jnp.zeros(12))
+    # An axis the value is not batched on is not seen (JAX runs an unbatched call once): hence Env checks `done`.
+    jax.vmap(lambda y: jax.vmap(check, in_axes=None, axis_size=2)(y))(jnp.zeros(12))
