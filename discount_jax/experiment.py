@@ -63,12 +63,13 @@ class Scale:
     checkpoint_every: int = 1  # chunks
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
     mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
+    mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env); one device only in a sweep
 
     def static_options(self) -> dict[str, Any]:
         return dict(
             total_steps=self.total_steps, rollout_length=self.rollout_length, num_minibatches=self.num_minibatches,
             epochs=self.epochs, num_envs=self.num_envs, mjx_solver=self.mjx_solver,
-            mjx_linesearch_chunk=self.mjx_linesearch_chunk,
+            mjx_linesearch_chunk=self.mjx_linesearch_chunk, mjx_impl=self.mjx_impl,
         )  # fmt: skip
 
 
@@ -90,9 +91,9 @@ SCALES = {
 
 
 def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, int] | None = None,
-                 mjx_linesearch_chunk: int | None = None) -> Scale:  # fmt: skip
+                 mjx_linesearch_chunk: int | None = None, mjx_impl: str | None = None) -> Scale:  # fmt: skip
     """`scale` with the opt-in protocol and physics changes (both off by default: the paper's setup),
-    and the line-search chunk (same values; None keeps the scale's).
+    the line-search chunk (same values; None keeps the scale's) and MJX's implementation (None keeps it).
 
     `envs_per_run = E` runs E envs per run for `rollout_length / E` steps each: the same transitions per
     iteration, 1/E of the sequential env steps of a program.
@@ -105,6 +106,7 @@ def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, 
         scale, num_envs=scale.num_envs * envs_per_run, rollout_length=scale.rollout_length // envs_per_run,
         mjx_solver=tuple(mjx_solver) if mjx_solver is not None else scale.mjx_solver,  # hashable
         mjx_linesearch_chunk=mjx_linesearch_chunk if mjx_linesearch_chunk is not None else scale.mjx_linesearch_chunk,
+        mjx_impl=mjx_impl if mjx_impl is not None else scale.mjx_impl,
     )  # fmt: skip
 
 

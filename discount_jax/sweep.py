@@ -232,6 +232,7 @@ def _program(static: cfg.StaticConfig, chunk: int, hp, keys):
     time of this call (0 when cached).
     """
     n_padded = int(keys.shape[0])
+    static = program_static(static, n_padded, len(jax.devices()))
     cache_key = (static, chunk, n_padded, len(jax.devices()))
     if cache_key in _PROGRAMS:
         init, step, compiled = _PROGRAMS[cache_key]
@@ -251,6 +252,20 @@ def _program(static: cfg.StaticConfig, chunk: int, hp, keys):
     compile_s = time.perf_counter() - start
     _PROGRAMS[cache_key] = (init, step, compiled)
     return init, step, compiled, compile_s
+
+
+def program_static(static: cfg.StaticConfig, runs: int, devices: int) -> cfg.StaticConfig:
+    """The program's static config for `runs` (padded) runs on `devices` devices: on warp, sized for them.
+
+    Warp's contact buffer is one array that every world of the program shares, so its runs cannot be
+    sharded over devices (each device would need a buffer of its own): warp sweeps run on one device.
+    """
+    if static.mjx_impl != "warp":
+        return static
+    if devices > 1:
+        raise ValueError(f"mjx_impl='warp' sweeps run on one device (its contact buffer is shared by all the "
+                         f"program's worlds, so its runs cannot be sharded); this process sees {devices}")  # fmt: skip
+    return dataclasses.replace(static, warp_runs=runs)
 
 
 def _progress_bar(total: int, desc: str, enabled: bool, initial: int):
@@ -494,6 +509,7 @@ def _add_sweep(sub) -> None:
                         "iteration, 1/E of the sequential steps); the paper's is 1")  # fmt: skip
     cli.add_mjx_solver(p)
     cli.add_mjx_linesearch_chunk(p)
+    cli.add_mjx_impl(p)
 
 
 def experiments_named(spec: str) -> list[exp_mod.Experiment]:
@@ -509,9 +525,12 @@ def _sweep(args) -> int:
         jax.distributed.initialize()
     experiments = experiments_named(args.experiment)
     scale = exp_mod.with_options(exp_mod.get_scale(args.scale), envs_per_run=args.envs_per_run,
-                                 mjx_solver=args.mjx_solver, mjx_linesearch_chunk=args.mjx_linesearch_chunk)  # fmt: skip
+                                 mjx_solver=args.mjx_solver, mjx_linesearch_chunk=args.mjx_linesearch_chunk,
+                                 mjx_impl=args.mjx_impl)  # fmt: skip
     tasks = list(dict.fromkeys(t for e in experiments for t in e.tasks_at(args.scale)))
-    envs.check_mjx_options(tasks, "mjx", args.mjx_solver, args.mjx_linesearch_chunk)
+    envs.check_mjx_options(tasks, "mjx", args.mjx_solver, args.mjx_linesearch_chunk, args.mjx_impl)
+    if args.mjx_impl == "warp":
+        program_static(cfg.StaticConfig(task=tasks[0], mjx_impl="warp"), 1, len(jax.devices()))  # one device
     options = dict(scale=scale, resume=args.resume, force=args.force, progress=not args.no_progress,
                    plot=not args.no_plot)  # fmt: skip
     if len(experiments) == 1:

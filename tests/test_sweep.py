@@ -305,3 +305,17 @@ def test_resume_accepts_a_sweep_begun_before_an_option_existed_and_names_what_di
     (tmp_path / "sweep.json").write_text(json.dumps({k: v for k, v in now.items() if k != "env_starts"}))
     with pytest.raises(ValueError, match="differs in env_starts"):
         sweep._prepare(tmp_path, now, resume=True, force=False)
+
+
+def test_a_warp_sweep_program_is_sized_for_its_runs_on_one_device_only():
+    from discount_jax import config as cfg
+
+    scale = E.with_options(E.get_scale("tiny"), mjx_impl="warp")
+    assert scale.mjx_impl == "warp" and E.with_options(scale).mjx_impl == "warp"  # None keeps it
+    static = cfg.StaticConfig(task="halfcheetah", n_max=4, **scale.static_options())
+    sized = sweep.program_static(static, 12, 1)
+    assert (sized.warp_runs, sized.warp_worlds) == (12, 12 * 4)  # runs x envs x TD-Ex successors
+    jax_static = cfg.StaticConfig(task="halfcheetah", **E.get_scale("tiny").static_options())
+    assert sweep.program_static(jax_static, 12, 4) is jax_static
+    with pytest.raises(ValueError, match="warp' sweeps run on one device .* this process sees 4"):
+        sweep.program_static(static, 12, 4)
