@@ -156,10 +156,8 @@ def test_branch_successors_do_not_auto_reset():
     assert int(stepped.t) == 0 and float(stepped.done) == 1.0
 
 
-@pytest.fixture(scope="module")
-def cheetah_rollout():
-    """One compiled MJX program for every halfcheetah check: 12 steps, episodes of 5, branching at each."""
-    env = dj.make_env("halfcheetah", time_limit=5, flip_t0=2)
+def cheetah_program(env):
+    """12 steps from `reset(key)`, branching into 2 successors at each: per step `(t, qpos, successors, next)`."""
 
     def rollout(key):
         state = env.reset(key)
@@ -172,8 +170,17 @@ def cheetah_rollout():
 
         return jax.lax.scan(step, state, actions)[1]
 
-    keys = jax.random.split(jax.random.PRNGKey(9), 2)
-    return env, jax.device_get(jax.jit(jax.vmap(rollout))(keys))
+    return rollout
+
+
+CHEETAH_KEYS = jax.random.split(jax.random.PRNGKey(9), 2)
+
+
+@pytest.fixture(scope="module")
+def cheetah_rollout():
+    """One compiled MJX program for every halfcheetah check: 12 steps, episodes of 5, branching at each."""
+    env = dj.make_env("halfcheetah", time_limit=5, flip_t0=2)
+    return env, jax.device_get(jax.jit(jax.vmap(cheetah_program(env)))(CHEETAH_KEYS))
 
 
 def test_mujoco_task_steps_under_jit_and_vmap(cheetah_rollout):
@@ -299,20 +306,8 @@ def test_reset_is_episode_zero():
 def cheetah_rollout_on_warp():
     """The `cheetah_rollout` program on MuJoCo Warp: 2 envs, each step branching into 2 (4 worlds at once)."""
     env = dj.make_env("halfcheetah", time_limit=5, flip_t0=2, mjx_impl="warp", warp_worlds=4)
-
-    def rollout(key):
-        state = env.reset(key)
-        actions = jax.random.uniform(jax.random.PRNGKey(0), (12, env.action_size), minval=-1, maxval=1)
-
-        def step(s, a):
-            branched = env.branch(s, jnp.stack([a, -a]))
-            nxt = env.step(s, a)
-            return nxt, (s.t, s.sim.pipeline_state.qpos, branched, nxt)
-
-        return jax.lax.scan(step, state, actions)[1]
-
-    keys = jax.random.split(jax.random.PRNGKey(9), 2)
-    return env, rollout, keys, jax.device_get(jax.jit(jax.vmap(rollout))(keys))
+    rollout = cheetah_program(env)
+    return env, rollout, jax.device_get(jax.jit(jax.vmap(rollout))(CHEETAH_KEYS))
 
 
 def test_warp_env_is_the_jax_env_with_resets_and_branches(cheetah_rollout, cheetah_rollout_on_warp):
@@ -320,7 +315,7 @@ def test_warp_env_is_the_jax_env_with_resets_and_branches(cheetah_rollout, cheet
     # episodes of 5 (two auto-resets in packed rounds, warp's shared contact buffer left alone) and 2 branches per
     # step, warp gives JAX's values to float32 rounding.
     _, (t, qpos, branched, nxt) = cheetah_rollout
-    _, _, _, (t_w, qpos_w, branched_w, nxt_w) = cheetah_rollout_on_warp
+    _, _, (t_w, qpos_w, branched_w, nxt_w) = cheetah_rollout_on_warp
     np.testing.assert_array_equal(t_w, t)
     np.testing.assert_array_equal(nxt_w.done, nxt.done)
     np.testing.assert_array_equal(nxt_w.episode, nxt.episode)
@@ -332,7 +327,7 @@ def test_warp_env_is_the_jax_env_with_resets_and_branches(cheetah_rollout, cheet
 
 
 def test_warp_refuses_more_worlds_than_its_buffers_hold_before_compiling(cheetah_rollout_on_warp):
-    env, rollout, keys, _ = cheetah_rollout_on_warp  # built for 4 worlds: 2 envs x 2 branches
+    env, rollout, _ = cheetah_rollout_on_warp  # built for 4 worlds: 2 envs x 2 branches
     three = jax.random.split(jax.random.PRNGKey(1), 3)
     with pytest.raises(ValueError, match="branch runs 6 worlds at once, but the env was built for warp_worlds=4"):
         jax.jit(jax.vmap(rollout)).lower(three)
