@@ -663,6 +663,8 @@ def _add_bench(sub) -> None:
     p.add_argument("--runs", default=None, help="comma-separated run counts R (default: the preset's)")
     p.add_argument("--steps", type=int, default=None, help="scan length T of the stepping programs")
     p.add_argument("--no-brax", action="store_true")
+    p.add_argument("--brax-tasks", default=None,
+                   help="comma-separated MuJoCo tasks of (f), ours against Brax's PPO (default: halfcheetah)")  # fmt: skip
     p.add_argument("--no-full-program", action="store_true", help="skip (d, e): the full program's compile")
     p.add_argument("--transition", action="store_true",
                    help="also time (a''), our env step without its auto-reset (Env.transition)")  # fmt: skip
@@ -694,6 +696,11 @@ def preset_from_args(args) -> Preset:
         changes["steps"] = args.steps
     if args.no_brax:
         changes["brax"] = None
+    if getattr(args, "brax_tasks", None):
+        changes["brax_tasks"] = tuple(t.strip() for t in args.brax_tasks.split(","))
+        for task in changes["brax_tasks"]:
+            if task not in envs.MUJOCO_TASKS:
+                raise ValueError(f"--brax-tasks: {task!r} is not a MuJoCo task; allowed: {', '.join(envs.MUJOCO_TASKS)}")
     if args.no_full_program:
         changes["full_program"] = False
     if args.transition:

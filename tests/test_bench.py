@@ -94,6 +94,8 @@ def test_bench_command_refuses_bad_input_and_writes_its_report(tmp_path, monkeyp
     # The solver cap is MuJoCo's: refused for the probe before anything compiles.
     assert cli.main(["bench", "--out", str(tmp_path / "x"), "--preset", "cpu", "--mjx-solver", "4,4"]) == 2
     assert cli.main(["bench", "--out", str(tmp_path / "x"), "--preset", "cpu", "--mjx-linesearch-chunk", "8"]) == 2
+    assert cli.main(["bench", "--out", str(tmp_path / "x"), "--preset", "cpu", "--mjx-impl", "warp"]) == 2
+    assert cli.main(["bench", "--out", str(tmp_path / "x"), "--brax-tasks", "probe"]) == 2  # Brax has no probe
     assert not (tmp_path / "x").exists()
     out = tmp_path / "bench"
     assert cli.main(["bench", "--out", str(out), "--preset", "cpu", "--runs", "2", "--steps", "2", "--dump-hlo"]) == 0
