@@ -237,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     for task in args.tasks.split(","):
         entry = report["tasks"][task] = {"rows": [], "missing": {}}
         model, n_frames = brax_model(task, solver)
-        entry.update(n_frames=n_frames, **{f"opt_{n}": int(getattr(model.opt, n)) for n in OPTIONS})
+        entry.update(n_frames=n_frames, **{f"opt_{n}": int(getattr(model.opt, n)) for n in mjx_warp.SOLVER_OPTIONS})
         for batch in batches:
             for impl in impls:
                 if impl == "warp" and why_not_warp:

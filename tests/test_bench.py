@@ -232,3 +232,17 @@ def test_warp_latency_builds_brax_models_and_reports_fidelity_and_what_it_could_
                                                    "opt_iterations": 1, "opt_ls_iterations": 4}}})
     assert "| ant | jax | 4 | 2.000 | 2,000 | 1.0 |" in text and "not timed: no warp" in text and "25.0 %" in text
     assert "ant 1/4" in text
+
+
+def test_warp_latency_times_warp_end_to_end_on_the_cpu(tmp_path):
+    # The script's main path on warp alone (no MJX JAX compile): a row per batch, none missing, and the table.
+    wl = _benchmark_script("warp_latency")
+    out = tmp_path / "warp"
+    assert wl.main(["--tasks", "halfcheetah", "--batches", "2", "--impls", "warp", "--steps", "2",
+                    "--fidelity-batch", "0", "--out", str(out)]) == 0  # fmt: skip
+    report = json.loads((out / "warp_latency.json").read_text())
+    entry = report["tasks"]["halfcheetah"]
+    assert entry["missing"] == {} and [(r["impl"], r["batch"]) for r in entry["rows"]] == [("warp", 2)]
+    assert (entry["opt_iterations"], entry["opt_ls_iterations"], entry["n_frames"]) == (4, 50, 5)
+    assert entry["rows"][0]["ms_per_env_step"] > 0 and "warp-lang 1.18.0" in report["env"]
+    assert "| halfcheetah | warp | 2 |" in (out / "warp_latency.md").read_text()
