@@ -978,7 +978,6 @@ FIDELITY_VARIANTS = {
 def fidelity_main(args):
     import numpy as np
     import jax
-    import jax.numpy as jp
     steps, B = args.fid_steps, args.fid_batch
     tasks = args.fid_tasks.split(',') if args.fid_tasks else list(FIDELITY_VARIANTS)
     custom = ([tuple(v.split(':')) for v in args.fid_variants.split(',')]

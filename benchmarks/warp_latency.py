@@ -27,7 +27,6 @@ Writes DIR/warp_latency.json after every row and DIR/warp_latency.md at the end.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
