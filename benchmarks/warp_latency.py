@@ -65,15 +65,13 @@ def warp_available() -> str | None:
     return mjx_warp.unavailable()
 
 
-sizes = mjx_warp.sizes  # (constraint rows, contact slots) per world of MJX's JAX implementation
-warp_pipeline = mjx_warp.pipeline  # Brax's MJX pipeline on warp data (the trainer's, `mjx_impl="warp"`)
 
 
 def stepper(model: Any, impl: str, batch: int, n_frames: int, steps: int) -> tuple[Callable, Callable]:
     """(init(key, perturb) -> batched data, run(data, controls) -> data after `steps` env steps), jitted."""
     from mujoco import mjx
 
-    njmax, ncon = sizes(model)
+    njmax, ncon = mjx_warp.sizes(model)
     kwargs = {} if impl == "jax" else dict(njmax=njmax, naconmax=ncon * batch)
     mx = mjx.put_model(model, impl=impl)
 
@@ -196,7 +194,7 @@ def render(report: dict[str, Any]) -> str:
             lines.append(f"| {task} | {f['jax_mean_x']:.3f} | {warp} | {100 * f['chaos_1e-6']:.1f} % |")
     checks = [(t, e["brax_check"]) for t, e in report["tasks"].items() if "brax_check" in e]
     if checks:
-        lines += ["", "Brax's env on warp (`warp_pipeline`) against on JAX, batch 4, same starts and actions, no auto-reset",
+        lines += ["", "Brax's env on warp (`mjx_warp.pipeline`) against on JAX, batch 4, same starts and actions, no auto-reset",
                   "", "| task | env steps | max relative return difference | max obs difference | same done |",
                   "|---|---|---|---|---|"]  # fmt: skip
         lines += [f"| {t} | {c['steps']} | {c['max_rel_return']:.2e} | {c['max_abs_obs']:.2e} | {c['same_done']} |"

@@ -162,10 +162,9 @@ class TaskPrograms:
         options = dict(mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, mjx_impl=mjx_impl)
         # On warp every program is sized for the largest R (its shared contact buffer; smaller R use part of it).
         warp = dict(warp_runs=max_runs) if mjx_impl == "warp" else {}
-        self.env = envs.make_env(task, backend=backend, **options,
-                                 warp_worlds=max_runs if mjx_impl == "warp" else None)  # fmt: skip
         short = cfg.StaticConfig(task=task, backend=backend, total_steps=steps, rollout_length=steps,
                                  num_minibatches=1, epochs=1, **options, **warp)  # fmt: skip
+        self.env = short.make_env()  # one env per run: the stepping programs' env is the trainer's
         paper = cfg.StaticConfig(task=task, backend=backend, total_steps=rollout_length, **options, **warp,
                                  rollout_length=rollout_length, num_minibatches=minibatches, epochs=epochs)  # fmt: skip
         self.short_trainer, self.trainer = make_trainer(short), make_trainer(paper)

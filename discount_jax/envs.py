@@ -288,7 +288,7 @@ class Env:
         done = self._check_worlds(nxt.done, "step")
         episode = state.episode + (done > 0.5).astype(jnp.int32)
         # On warp the contact buffer is shared by all worlds and rebuilt by each step: no reset touches it.
-        per_world, with_shared = (getattr(self.task, name, _keep) for name in ("per_world", "with_shared"))
+        per_world, with_shared = self._world_parts()
         draw = resets.masked_reset(lambda e, key: per_world(self.start(key, e)))
         current = (nxt.sim, nxt.obs, nxt.t)
         sim, obs, t = with_shared(draw(done, episode, state.key, per_world(current)), current)
@@ -296,8 +296,12 @@ class Env:
 
     def map_per_world(self, fn: Any, tree: Any) -> Any:
         """`jax.tree.map(fn, tree)` for a tree holding env states, leaving warp's shared fields as they are."""
-        per_world, with_shared = (getattr(self.task, name, _keep) for name in ("per_world", "with_shared"))
+        per_world, with_shared = self._world_parts()
         return with_shared(jax.tree.map(fn, per_world(tree)), tree)
+
+    def _world_parts(self) -> tuple[Any, Any]:
+        """The task's `(per_world, with_shared)`; identities for a task whose worlds share nothing."""
+        return tuple(getattr(self.task, name, _keep) for name in ("per_world", "with_shared"))
 
     def _check_worlds(self, done: jax.Array, what: str) -> jax.Array:
         """`done`, after refusing (while tracing) a batch of more worlds than warp's buffers were made for."""

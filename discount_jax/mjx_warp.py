@@ -122,8 +122,3 @@ def per_world(tree: Any) -> Any:
 def with_shared(tree: Any, shared_from: Any) -> Any:
     """`per_world`'s inverse: the shared fields taken from `shared_from` (same structure as before `per_world`)."""
     return jax.tree.map(lambda x, y: y if x is None else x, tree, shared_from, is_leaf=lambda x: x is None)
-
-
-def map_per_world(fn: Any, tree: Any) -> Any:
-    """`jax.tree.map(fn, tree)` over the per-world leaves only; the shared fields are kept as they are."""
-    return with_shared(jax.tree.map(fn, per_world(tree)), tree)

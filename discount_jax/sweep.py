@@ -261,10 +261,15 @@ def program_static(static: cfg.StaticConfig, runs: int, devices: int) -> cfg.Sta
     """
     if static.mjx_impl != "warp":
         return static
+    check_warp_devices(devices)
+    return dataclasses.replace(static, warp_runs=runs)
+
+
+def check_warp_devices(devices: int) -> None:
+    """A warp sweep's programs need one device (see `program_static`)."""
     if devices > 1:
         raise ValueError(f"mjx_impl='warp' sweeps run on one device (its contact buffer is shared by all the "
                          f"program's worlds, so its runs cannot be sharded); this process sees {devices}")  # fmt: skip
-    return dataclasses.replace(static, warp_runs=runs)
 
 
 def _progress_bar(total: int, desc: str, enabled: bool, initial: int):
@@ -529,7 +534,7 @@ def _sweep(args) -> int:
     tasks = list(dict.fromkeys(t for e in experiments for t in e.tasks_at(args.scale)))
     envs.check_mjx_options(tasks, "mjx", args.mjx_solver, args.mjx_linesearch_chunk, args.mjx_impl)
     if args.mjx_impl == "warp":
-        program_static(cfg.StaticConfig(task=tasks[0], mjx_impl="warp"), 1, len(jax.devices()))  # one device
+        check_warp_devices(len(jax.devices()))
     options = dict(scale=scale, resume=args.resume, force=args.force, progress=not args.no_progress,
                    plot=not args.no_plot)  # fmt: skip
     if len(experiments) == 1:
