@@ -44,7 +44,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from discount_jax import cli
 from discount_jax import config as cfg
-from discount_jax import envs, experiment as exp_mod, linesearch, merge, results, sweep
+from discount_jax import envs, experiment as exp_mod, linesearch, merge, resets, results, sweep
 from discount_jax.sweep import static_for
 from discount_jax.train import make_trainer
 
@@ -89,6 +89,7 @@ class Preset:
     mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
     transition: bool = False  # (a''): also time `Env.transition`, our env step without its auto-reset
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp in our programs and the raw limit (envs.make_env), opt-in
+    start_pool: int = 0  # P > 0: our env draws each env's next P starts ahead (envs.make_env), opt-in
 
 
 PRESETS = {
@@ -155,11 +156,12 @@ class TaskPrograms:
 
     def __init__(self, task: str, backend: str, steps: int, learn: tuple[int, int, int], max_runs: int,
                  mjx_solver: tuple[int, int] | None = None, mjx_linesearch_chunk: int | None = None,
-                 mjx_impl: str = "jax"):  # fmt: skip
+                 mjx_impl: str = "jax", start_pool: int = 0):  # fmt: skip
         rollout_length, minibatches, epochs = learn
         self.steps = steps
         self.trace_s: dict[int, float] = {}  # R -> seconds to trace and lower the full iteration program
-        options = dict(mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, mjx_impl=mjx_impl)
+        options = dict(mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, mjx_impl=mjx_impl,
+                       start_pool=start_pool)  # fmt: skip
         # On warp every program is sized for the largest R (its shared contact buffer; smaller R use part of it).
         warp = dict(warp_runs=max_runs) if mjx_impl == "warp" else {}
         short = cfg.StaticConfig(task=task, backend=backend, total_steps=steps, rollout_length=steps,
@@ -211,6 +213,10 @@ class TaskPrograms:
         }
         if transition:
             programs["transition"] = (jax.jit(stepping(env.transition)).lower(env_state, actions), (env_state, actions))
+        if env.start_pool:  # one refill of every env's pool, forced: what a refill costs when it comes
+            refill = resets.refill_pools(env._draw, env.start_pool)
+            refill_all = jax.vmap(lambda s: refill(jnp.float32(1.0), s.key, s.episode, s.pool, s.pool_first))
+            programs["refill"] = (jax.jit(refill_all).lower(env_state), (env_state,))
         if runs_chunked_linesearch(env.task):
             programs["mjx_loop"] = (jax.jit(mjx_loop).lower(sim, actions), (sim, actions))
         if full:
@@ -235,10 +241,12 @@ def _synthetic_batch(shapes):
 
 def ours_at_brax_config(task: str, brax: BraxConfig, backend: str, reps: int,
                         mjx_solver: tuple[int, int] | None = None,
-                        mjx_linesearch_chunk: int | None = None, mjx_impl: str = "jax") -> dict[str, Any]:  # fmt: skip
+                        mjx_linesearch_chunk: int | None = None, mjx_impl: str = "jax",
+                        start_pool: int = 0) -> dict[str, Any]:  # fmt: skip
     """Our trainer at Brax's configuration: `num_envs` envs, GAE, the same transitions and minibatches."""
     static = cfg.StaticConfig(
         task=task, backend=backend, mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, mjx_impl=mjx_impl,
+        start_pool=start_pool,
         num_envs=brax.num_envs, rollout_length=brax.rollout_length, total_steps=brax.steps_per_iteration,
         num_minibatches=brax.num_minibatches, epochs=brax.updates_per_batch,
     )  # fmt: skip
@@ -339,7 +347,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
                     log(f"deadline: {task} and the tasks after it not traced")
                     break
                 builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs), preset.mjx_solver,
-                                       preset.mjx_linesearch_chunk, preset.mjx_impl)  # fmt: skip
+                                       preset.mjx_linesearch_chunk, preset.mjx_impl, preset.start_pool)  # fmt: skip
                 builders[task] = builder
                 for runs in preset.runs:
                     progs = builder.programs(runs, (task, runs) in full_at, preset.transition)
@@ -383,7 +391,10 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
             continue
         row[f"{name}_s"] = _timed(program, args, preset.reps)
         if name == "env":  # was the reset's `conditional` taken? Envs start at t = 0: t < T after T steps = reset
-            row["env_episodes_ended"] = int(jnp.sum(program(*args).t != preset.steps))
+            out = program(*args)
+            row["env_episodes_ended"] = int(jnp.sum(out.t != preset.steps))
+            if out.pool_first is not None:  # did a refill come inside the timed steps?
+                row["env_pool_refilled"] = bool(jnp.any(out.pool_first != args[0].pool_first))
         log(f"{task} R={runs} {name}: {row[f'{name}_s']:.4f} s (compile {compile_s:.1f} s)")
         if {"raw_s", "env_s", "rollout_s", "learn_s"} <= set(row) and row not in report["rows"]:
             report["rows"].append(row)
@@ -403,7 +414,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
             continue
         entry = {"task": task, **dataclasses.asdict(preset.brax)}
         entry["ours"] = ours_at_brax_config(task, preset.brax, backend, preset.reps, preset.mjx_solver,
-                                            preset.mjx_linesearch_chunk, preset.mjx_impl)  # fmt: skip
+                                            preset.mjx_linesearch_chunk, preset.mjx_impl, preset.start_pool)  # fmt: skip
         log(f"{task} ours at Brax's configuration: {entry['ours']['steps_per_s']:.0f} steps/s")
         update()
         try:
@@ -434,6 +445,8 @@ def _derive(row: dict[str, Any], preset: Preset) -> dict[str, Any]:
     row["iteration_s"] = iteration_s
     row["trainer_steps_per_s"] = runs * rollout_length / iteration_s
     row["trainer_over_raw"] = row["trainer_steps_per_s"] / row["raw_steps_per_s"]
+    if "refill_s" in row:  # one refill of every env's start pool
+        row["refill_ms"] = 1e3 * row["refill_s"]
     if "transition_s" in row:  # (a''): our env step without its auto-reset
         row["transition_ms_per_step"] = 1e3 * row["transition_s"] / steps
     if "mjx_loop_s" in row:  # (a0): the raw step with MJX's own line-search loop
@@ -555,6 +568,13 @@ def merged_programs(scale_name: str) -> list[dict[str, Any]]:
 # ------------------------------------------------------------------ report
 
 
+def _pool_note(start_pool: Any) -> str:
+    if not start_pool:
+        return ""
+    return (f" Our env with a start pool of {start_pool} (`--start-pool`, opt-in: each env's next {start_pool} "
+            "episode starts drawn ahead, every env's at once when one runs out; the same values).")
+
+
 def _solver_note(mjx_solver: Any) -> str:
     if mjx_solver is None:
         return ""
@@ -597,7 +617,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         f"T = {report['preset']['steps']} steps per stepping program, median of {report['preset']['reps']}."
         + _solver_note(report["preset"].get("mjx_solver"))
         + _linesearch_note(report["preset"].get("mjx_linesearch_chunk"), report["preset"].get("mjx_impl"))
-        + _impl_note(report["preset"].get("mjx_impl")),
+        + _impl_note(report["preset"].get("mjx_impl"))
+        + _pool_note(report["preset"].get("start_pool")),
         "",
         "| task | R | (a) raw MJX ms/step | raw steps/s | our env ms/step | (c) rollout ms/step | (c) learn ms/iter "
         "| (b) trainer steps/s | (b)/(a) | (a0) MJX's own line search ms/step | (b)/(a0) |",
@@ -617,6 +638,10 @@ def render_markdown(report: dict[str, Any]) -> str:
             if "transition_ms_per_step" in r:
                 parts.append(f"our env step without its auto-reset (`Env.transition`) {r['transition_ms_per_step']:.2f}"
                              f" ms/step (raw {r['raw_ms_per_step']:.2f}, with the reset {r['env_ms_per_step']:.2f})")
+            if "refill_ms" in r:
+                came = {True: "came", False: "did not come"}.get(r.get("env_pool_refilled"), "?")
+                parts.append(f"one refill of every env's start pool {r['refill_ms']:.2f} ms (one {came} inside the "
+                             "env program)")
             lines.append(f"\n{r['task']} R = {r['runs']}: " + "; ".join(parts) + ".")
     for skipped in report.get("not_timed", []):
         lines.append(f"\nNot timed (deadline): {skipped['task']} R = {skipped['runs']}: {', '.join(skipped['programs'])}")
@@ -674,6 +699,7 @@ def _add_bench(sub) -> None:
     cli.add_mjx_solver(p)
     cli.add_mjx_linesearch_chunk(p)
     cli.add_mjx_impl(p)
+    cli.add_start_pool(p)
 
 
 def preset_from_args(args) -> Preset:
@@ -708,6 +734,8 @@ def preset_from_args(args) -> Preset:
     impl = getattr(args, "mjx_impl", "jax")
     envs.check_mjx_options(changes.get("tasks", preset.tasks), args.backend, solver, chunk, impl)
     changes["mjx_impl"] = impl
+    envs.check_start_pool(getattr(args, "start_pool", 0))
+    changes["start_pool"] = getattr(args, "start_pool", 0)
     if solver is not None:
         changes["mjx_solver"] = tuple(solver)
     if chunk is not None:

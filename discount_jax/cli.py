@@ -26,6 +26,7 @@ def _add_train(sub) -> None:
     add_mjx_solver(p)
     add_mjx_linesearch_chunk(p)
     add_mjx_impl(p)
+    add_start_pool(p)
     p.add_argument("--gamma-actor", type=float, default=1.0)
     p.add_argument("--gamma-critic", type=float, default=0.99)
     p.add_argument("--gamma", type=float, default=None, help="objective discount (default: gamma-critic)")
@@ -69,6 +70,14 @@ def add_mjx_impl(parser: argparse.ArgumentParser) -> None:
                              "(MuJoCo Warp, opt-in, needs warp-lang; the same physics for the 4/50-solver tasks)")  # fmt: skip
 
 
+def add_start_pool(parser: argparse.ArgumentParser) -> None:
+    """`--start-pool P` (train, sweep and bench): each env's next P episode starts drawn ahead; same values."""
+    parser.add_argument("--start-pool", type=int, default=0, metavar="P",
+                        help="opt-in: each env draws its next P episode starts ahead, every env's at once when one "
+                             "runs out (the same values; 0, the default: a packed reset on every step where an "
+                             "episode ended)")  # fmt: skip
+
+
 def _train(args: argparse.Namespace) -> int:
     from discount_jax import api, results
 
@@ -89,6 +98,8 @@ def _train(args: argparse.Namespace) -> int:
         options["mjx_linesearch_chunk"] = args.mjx_linesearch_chunk
     if args.mjx_impl != "jax":
         options["mjx_impl"] = args.mjx_impl
+    if args.start_pool:
+        options["start_pool"] = args.start_pool
     start = time.perf_counter()
     frame = api.run(args.task, algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)
     results.atomic_write_table(out / f"results.{args.format}", frame)

@@ -53,6 +53,7 @@ class StaticConfig:
     mjx_linesearch_chunk: int | None = None  # same physics; None: the default chunk, 0: MJX's loop (envs.make_env)
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env, mjx_warp.py)
     warp_runs: int = 1  # on warp: the runs the program vmaps over (sizes its shared contact buffer)
+    start_pool: int = 0  # P > 0: each env holds its next P episode starts (same values; envs.make_env)
 
     def __post_init__(self) -> None:
         if self.task not in envs.TASKS:
@@ -82,6 +83,7 @@ class StaticConfig:
         if self.mjx_linesearch_chunk is not None:
             envs.check_mjx_linesearch_chunk(self.task, self.backend, self.mjx_linesearch_chunk)
         _check_int("warp_runs", self.warp_runs, low=1)
+        envs.check_start_pool(self.start_pool)
         envs.check_mjx_impl(self.task, self.backend, self.mjx_impl, self.warp_worlds, self.mjx_linesearch_chunk)
         if not self.hidden_sizes or any(not isinstance(h, int) or h < 1 for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be a non-empty tuple of positive integers, got {self.hidden_sizes!r}")
@@ -103,7 +105,7 @@ class StaticConfig:
         return envs.make_env(
             self.task, backend=self.backend, time_limit=self.time_limit, mjx_solver=self.mjx_solver,
             mjx_linesearch_chunk=self.mjx_linesearch_chunk, mjx_impl=self.mjx_impl,
-            warp_worlds=self.warp_worlds, **dict(self.task_kwargs),
+            warp_worlds=self.warp_worlds, start_pool=self.start_pool, **dict(self.task_kwargs),
         )  # fmt: skip
 
     @property

@@ -14,8 +14,10 @@ vmappable.  One `step` applies, in order:
 4. the time feature  `obs = [task_obs, t / 1000]`;
 5. auto-reset        after a terminal the next state is a *fresh* random
    reset: episode `e` of an env starts from `reset(fold_in(key, e))`, a key
-   of its own (never a cached start state), computed only for the envs whose
-   episode ended, in packed rounds (`resets.masked_reset`).
+   of its own (never a start state used twice), computed only for the envs
+   whose episode ended, in packed rounds (`resets.masked_reset`), or with
+   `start_pool=P` drawn ahead, P per env, all envs at once
+   (`resets.refill_pools`).
 
 `branch(state, actions)` applies 1-4 (no auto-reset) for N actions from the
 same state `S_t`, leaving the main state untouched: PPO-TD-Ex's "reset the
@@ -66,6 +68,10 @@ class EnvState:
     flip_t0: jax.Array  # int32 flip step t0 (NO_FLIP: no flip)
     key: jax.Array  # the env's reset key: episode e starts from `fold_in(key, e)`
     episode: jax.Array  # int32 index of the current episode (0 from `reset`)
+    # With a start pool (`make_env(start_pool=P)`): the starts `(sim, obs, t)` of episodes
+    # `pool_first .. pool_first + P - 1`, leading axis P (warp's shared fields left out); else None.
+    pool: Any = None
+    pool_first: Any = None  # int32 episode index of `pool[0]`
 
 
 class Task(Protocol):
@@ -227,6 +233,7 @@ class Env:
     backend: str
     time_limit: int = DEFAULT_TIME_LIMIT
     default_flip_t0: int = NO_FLIP
+    start_pool: int = 0  # P > 0: each env holds its next P episode starts (`step`)
 
     @property
     def observation_size(self) -> int:
@@ -239,11 +246,15 @@ class Env:
     def reset(self, key: jax.Array, flip_t0: jax.Array | int | None = None) -> EnvState:
         """A fresh start state `S_0` (episode 0 of `key`); `flip_t0` overrides the env's default (may be traced)."""
         t0 = jnp.asarray(self.default_flip_t0 if flip_t0 is None else flip_t0, jnp.int32)
-        sim, obs, t = self.start(key, jnp.int32(0))
+        episode = jnp.zeros((), jnp.int32)
+        sim, obs, t = self.start(key, episode)
         zero = jnp.zeros((), jnp.float32)
+        pool = first = None
+        if self.start_pool:
+            pool, first = resets.next_starts(self._draw, self.start_pool, key, episode), episode + 1
         return EnvState(
             sim=sim, obs=obs, reward=zero, raw_reward=zero, done=zero, t=t, flip_t0=t0, key=key,
-            episode=jnp.zeros((), jnp.int32),
+            episode=episode, pool=pool, pool_first=first,
         )  # fmt: skip
 
     def start(self, key: jax.Array, episode: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
@@ -280,19 +291,38 @@ class Env:
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """`transition`, then, if it was terminal, the start of the next episode `e`: `start(key, e)`.
 
-        The start is computed only where an episode ended, also in a vmapped batch
-        (`resets.masked_reset`); its value is `start(key, e)` (to float rounding: a
-        batch of fewer resets may compile differently).
+        Without a start pool the start is computed only where an episode ended, also in a
+        vmapped batch (`resets.masked_reset`).  With one (`start_pool=P`) it is taken from the
+        env's pool, and when any env of the batch has used its last, every env's pool is
+        refilled with its next P starts (`resets.refill_pools`).  Either way its value is
+        `start(key, e)` (to float rounding: a batch of another width may compile differently).
         """
         nxt = self.transition(state, action)
         done = self._check_worlds(nxt.done, "step")
         episode = state.episode + (done > 0.5).astype(jnp.int32)
         # On warp the contact buffer is shared by all worlds and rebuilt by each step: no reset touches it.
         per_world, with_shared = self._world_parts()
-        draw = resets.masked_reset(lambda e, key: per_world(self.start(key, e)))
         current = (nxt.sim, nxt.obs, nxt.t)
-        sim, obs, t = with_shared(draw(done, episode, state.key, per_world(current)), current)
-        return nxt.replace(sim=sim, obs=obs, t=t, episode=episode)
+        if not self.start_pool:
+            fresh = resets.masked_reset(self._draw)(done, episode, state.key, per_world(current))
+            sim, obs, t = with_shared(fresh, current)
+            return nxt.replace(sim=sim, obs=obs, t=t, episode=episode)
+        index = jnp.clip(episode - state.pool_first, 0, self.start_pool - 1)
+
+        def take(pooled: jax.Array, now: Any) -> jax.Array:  # a plain select: no branch, no read-back
+            ended = jnp.broadcast_to(done > 0.5, jnp.shape(now))
+            return jax.lax.select(ended, pooled[index], jnp.asarray(now, pooled.dtype))
+
+        sim, obs, t = with_shared(jax.tree.map(take, state.pool, per_world(current)), current)
+        # Refill before the pool runs dry: the next episode's start must be in it at every step.
+        need = (episode + 1 - state.pool_first >= self.start_pool).astype(jnp.float32)
+        refill = resets.refill_pools(self._draw, self.start_pool)
+        pool, first = refill(need, state.key, episode, state.pool, state.pool_first)
+        return nxt.replace(sim=sim, obs=obs, t=t, episode=episode, pool=pool, pool_first=first)
+
+    def _draw(self, episode: jax.Array, key: jax.Array) -> Any:
+        """`start(key, episode)` without warp's shared fields: what a reset or a pool holds per env."""
+        return self._world_parts()[0](self.start(key, episode))
 
     def map_per_world(self, fn: Any, tree: Any) -> Any:
         """`jax.tree.map(fn, tree)` for a tree holding env states, leaving warp's shared fields as they are."""
@@ -319,13 +349,19 @@ class Env:
         input of a pure function).  Leaves of the result have a leading axis N.
         """
         self._check_action(actions, 1)
-        successors = jax.vmap(self.transition, in_axes=(None, 0))(state, actions)
+        # The pool is not the successors' (they never reset): left out, it is not copied N times.
+        successors = jax.vmap(self.transition, in_axes=(None, 0))(state.replace(pool=None, pool_first=None), actions)
         # Checked inside a vmap over the N successors: their worlds count with the batch's.
         return successors.replace(done=jax.vmap(lambda d: self._check_worlds(d, "branch"))(successors.done))
 
 
 def _keep(tree: Any, *unused: Any) -> Any:
     return tree
+
+
+def check_start_pool(start_pool: Any) -> None:
+    if isinstance(start_pool, bool) or not isinstance(start_pool, int) or start_pool < 0:
+        raise ValueError(f"start_pool must be an integer >= 0 (0: no pool), got {start_pool!r}")
 
 
 def check_mjx_solver(task: str, backend: str, mjx_solver: Any) -> None:
@@ -389,6 +425,7 @@ def make_env(
     mjx_linesearch_chunk: int | None = None,
     mjx_impl: str = "jax",
     warp_worlds: int | None = None,
+    start_pool: int = 0,
     **task_kwargs: Any,
 ) -> Env:
     """The wrapped environment for `task` (SPEC §1).
@@ -410,6 +447,10 @@ def make_env(
     for `warp_worlds` worlds stepped at once (runs x envs per run x TD-Ex
     successors; a program that steps more is refused while tracing).  The
     chunked line search is MJX's JAX solver's, so warp takes none.
+    `start_pool=P` (opt-in) keeps each env's next P episode starts in its
+    state and refills every env's pool at once when one runs dry, instead of
+    resetting in packed rounds on every step where an episode ended: the same
+    values, P more starts held per env (`Env.step`).
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")
@@ -418,6 +459,7 @@ def make_env(
     if isinstance(time_limit, bool) or not isinstance(time_limit, int) or time_limit < 1:
         raise ValueError(f"time_limit must be an integer >= 1, got {time_limit!r}")
     t0 = resolve_flip_t0(flip_t0)
+    check_start_pool(start_pool)
     if mjx_solver is not None:
         check_mjx_solver(task, backend, mjx_solver)
         task_kwargs["mjx_solver"] = tuple(mjx_solver)
@@ -432,4 +474,5 @@ def make_env(
         raw = ProbeTask(**task_kwargs)
     else:
         raw = BraxTask(task, backend, **task_kwargs)
-    return Env(task_name=task, task=raw, backend=backend, time_limit=time_limit, default_flip_t0=t0)
+    return Env(task_name=task, task=raw, backend=backend, time_limit=time_limit, default_flip_t0=t0,
+               start_pool=start_pool)  # fmt: skip

@@ -64,12 +64,13 @@ class Scale:
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
     mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env); one device only in a sweep
+    start_pool: int = 0  # P > 0: each env's next P episode starts drawn ahead (envs.make_env); same values
 
     def static_options(self) -> dict[str, Any]:
         return dict(
             total_steps=self.total_steps, rollout_length=self.rollout_length, num_minibatches=self.num_minibatches,
             epochs=self.epochs, num_envs=self.num_envs, mjx_solver=self.mjx_solver,
-            mjx_linesearch_chunk=self.mjx_linesearch_chunk, mjx_impl=self.mjx_impl,
+            mjx_linesearch_chunk=self.mjx_linesearch_chunk, mjx_impl=self.mjx_impl, start_pool=self.start_pool,
         )  # fmt: skip
 
 
@@ -91,15 +92,19 @@ SCALES = {
 
 
 def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, int] | None = None,
-                 mjx_linesearch_chunk: int | None = None, mjx_impl: str | None = None) -> Scale:  # fmt: skip
+                 mjx_linesearch_chunk: int | None = None, mjx_impl: str | None = None,
+                 start_pool: int | None = None) -> Scale:  # fmt: skip
     """`scale` with the opt-in protocol and physics changes (both off by default: the paper's setup),
-    the line-search chunk (same values; None keeps the scale's) and MJX's implementation (None keeps it).
+    the line-search chunk (same values; None keeps the scale's), MJX's implementation (None keeps it) and
+    the start pool (same values, a different env state: a sweep does not resume across it; None keeps it).
 
     `envs_per_run = E` runs E envs per run for `rollout_length / E` steps each: the same transitions per
     iteration, 1/E of the sequential env steps of a program.
     """
     if isinstance(envs_per_run, bool) or not isinstance(envs_per_run, int) or envs_per_run < 1:
         raise ValueError(f"envs_per_run must be an integer >= 1, got {envs_per_run!r}")
+    if start_pool is not None:
+        envs.check_start_pool(start_pool)
     if scale.rollout_length % envs_per_run:
         raise ValueError(f"envs_per_run = {envs_per_run} must divide the rollout length {scale.rollout_length}")
     return dataclasses.replace(
@@ -107,6 +112,7 @@ def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, 
         mjx_solver=tuple(mjx_solver) if mjx_solver is not None else scale.mjx_solver,  # hashable
         mjx_linesearch_chunk=mjx_linesearch_chunk if mjx_linesearch_chunk is not None else scale.mjx_linesearch_chunk,
         mjx_impl=mjx_impl if mjx_impl is not None else scale.mjx_impl,
+        start_pool=start_pool if start_pool is not None else scale.start_pool,
     )  # fmt: skip
 
 

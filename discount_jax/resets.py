@@ -32,6 +32,14 @@ change ant's env step on one H100 (2.170 against 2.172 ms at 150 runs, same
 machine, 2026-12-14, BENCHMARKS.md), so it was taken out again: it doubled the
 MJX state each env holds.
 
+A start pool (`refill_pools`, opt-in through `make_env(start_pool=P)`) goes the other
+way: each env holds the starts of its next P episodes, takes one with a plain
+select when its episode ends, and when any env of the batch has used its last,
+every env's pool is drawn again at once, P draws as wide as the whole batch.  A
+round then comes once per P episodes of the batch's fastest env rather than on
+nearly every step, at the price of P start states held per env (ant: 12 KB
+each, humanoid 20 KB).
+
 The values are the same reset of the same key as the plain version, up to
 floating-point reassociation (XLA compiles a batch of K resets differently
 from one of n; with MJX they differ by ~1e-6): only the amount of work changes.
@@ -133,6 +141,57 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.
         return out, jax.tree.map(lambda _: True, out)
 
     return fresh
+
+
+def refill_pools(draw: Callable[[jax.Array, jax.Array], Any], size: int) -> Callable[..., tuple[Any, jax.Array]]:
+    """`refill(need, key, episode, pool, first) -> (pool, first)` for pools of the next `size` episode starts.
+
+    An env's pool holds `draw(first + j, key)` for `j < size`.  Where any entry of the whole
+    batch needs it (`need > 0.5`), *every* entry's pool becomes its next `size` starts,
+    `draw(episode + 1 + j, key)`, and `first = episode + 1`; otherwise all are unchanged.
+    Refilling all at once is what makes a pool cheap: the refill is `size` draws at the whole
+    batch's width (`lax.map` over `j`, so never more worlds at once than the batch), and it
+    comes once per `size` episodes of the batch's fastest env instead of a packed round on
+    every step where any episode ended.  Its batching rule merges every batch axis, as
+    `masked_reset`'s does, so the predicate is about the whole batch and stays a real branch.
+    """
+
+    fill = lambda key, episode: next_starts(draw, size, key, episode)  # noqa: E731
+
+    def fill_all(keys: jax.Array, episodes: jax.Array) -> Any:  # a merged batch: [n, size, ...]
+        stacked = lax.map(lambda j: jax.vmap(draw)(episodes + 1 + j, keys), jnp.arange(size, dtype=episodes.dtype))
+        return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), stacked)
+
+    @custom_vmap
+    def flat(need, keys, episodes, pool, first):
+        refilled = lambda: (fill_all(keys, episodes), episodes + 1)  # noqa: E731
+        return lax.cond(jnp.any(need > 0.5), refilled, lambda: (pool, first))
+
+    @flat.def_vmap
+    def flat_rule(axis_size: int, in_batched, need, keys, episodes, pool, first):
+        args = _broadcast_all(axis_size, in_batched, (need, keys, episodes, pool, first))
+        inner = args[0].shape[1]
+        merge = lambda x: x.reshape((axis_size * inner,) + x.shape[2:])  # noqa: E731
+        out = flat(*(jax.tree.map(merge, a) for a in args))
+        out = jax.tree.map(lambda y: y.reshape((axis_size, inner) + y.shape[1:]), out)
+        return out, jax.tree.map(lambda _: True, out)
+
+    @custom_vmap
+    def one(need, key, episode, pool, first):
+        return lax.cond(need > 0.5, lambda: (fill(key, episode), episode + 1), lambda: (pool, first))
+
+    @one.def_vmap
+    def one_rule(axis_size: int, in_batched, need, key, episode, pool, first):
+        out = flat(*_broadcast_all(axis_size, in_batched, (need, key, episode, pool, first)))
+        return out, jax.tree.map(lambda _: True, out)
+
+    return one
+
+
+def next_starts(draw: Callable[[jax.Array, jax.Array], Any], size: int, key: jax.Array, episode: jax.Array) -> Any:
+    """One env's pool after `episode`: `draw(episode + 1 + j, key)` stacked over `j < size` (a `lax.map`, so
+    under `vmap` each draw is one batch as wide as the env batch)."""
+    return lax.map(lambda j: draw(episode + 1 + j, key), jnp.arange(size, dtype=episode.dtype))
 
 
 def batch_at_most(limit: int, message: str) -> Callable[[jax.Array], jax.Array]:

@@ -514,6 +514,7 @@ def _add_sweep(sub) -> None:
     cli.add_mjx_solver(p)
     cli.add_mjx_linesearch_chunk(p)
     cli.add_mjx_impl(p)
+    cli.add_start_pool(p)
 
 
 def experiments_named(spec: str) -> list[exp_mod.Experiment]:
@@ -530,7 +531,7 @@ def _sweep(args) -> int:
     experiments = experiments_named(args.experiment)
     scale = exp_mod.with_options(exp_mod.get_scale(args.scale), envs_per_run=args.envs_per_run,
                                  mjx_solver=args.mjx_solver, mjx_linesearch_chunk=args.mjx_linesearch_chunk,
-                                 mjx_impl=args.mjx_impl)  # fmt: skip
+                                 mjx_impl=args.mjx_impl, start_pool=args.start_pool)  # fmt: skip
     tasks = list(dict.fromkeys(t for e in experiments for t in e.tasks_at(args.scale)))
     envs.check_mjx_options(tasks, "mjx", args.mjx_solver, args.mjx_linesearch_chunk, args.mjx_impl)
     if args.mjx_impl == "warp":

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import discount_jax as dj
-from discount_jax import envs, linesearch
+from discount_jax import envs, experiment, linesearch
 
 # Warp against JAX over the 12 halfcheetah steps below (CPU, 2026-12-14, max abs difference measured): qpos 1.9e-6,
 # rewards 5.7e-6, observations 1.7e-4 (velocities up to 16).
@@ -304,16 +304,17 @@ def test_reset_is_episode_zero():
 
 @pytest.fixture(scope="module")
 def cheetah_rollout_on_warp():
-    """The `cheetah_rollout` program on MuJoCo Warp: 2 envs, each step branching into 2 (4 worlds at once)."""
-    env = dj.make_env("halfcheetah", time_limit=5, flip_t0=2, mjx_impl="warp", warp_worlds=4)
+    """The `cheetah_rollout` program on MuJoCo Warp: 2 envs, each step branching into 2 (4 worlds at once), with a
+    start pool of 2 (refilled at step 10, the envs' second end; `cheetah_rollout` resets in packed rounds)."""
+    env = dj.make_env("halfcheetah", time_limit=5, flip_t0=2, mjx_impl="warp", warp_worlds=4, start_pool=2)
     rollout = cheetah_program(env)
     return env, rollout, jax.device_get(jax.jit(jax.vmap(rollout))(CHEETAH_KEYS))
 
 
 def test_warp_env_is_the_jax_env_with_resets_and_branches(cheetah_rollout, cheetah_rollout_on_warp):
     # The same MuJoCo physics in another float32 implementation (BENCHMARKS.md "MuJoCo Warp"): over 12 steps in
-    # episodes of 5 (two auto-resets in packed rounds, warp's shared contact buffer left alone) and 2 branches per
-    # step, warp gives JAX's values to float32 rounding.
+    # episodes of 5 (two auto-resets, from packed rounds on JAX and from the start pool on warp, warp's shared
+    # contact buffer left alone) and 2 branches per step, warp gives JAX's values to float32 rounding.
     _, (t, qpos, branched, nxt) = cheetah_rollout
     _, _, (t_w, qpos_w, branched_w, nxt_w) = cheetah_rollout_on_warp
     np.testing.assert_array_equal(t_w, t)
@@ -324,6 +325,17 @@ def test_warp_env_is_the_jax_env_with_resets_and_branches(cheetah_rollout, cheet
     np.testing.assert_allclose(nxt_w.reward, nxt.reward, rtol=0, atol=TOL_WARP["reward"])
     np.testing.assert_allclose(branched_w.obs, branched.obs, rtol=0, atol=TOL_WARP["obs"])
     np.testing.assert_allclose(branched_w.raw_reward, branched.raw_reward, rtol=0, atol=TOL_WARP["reward"])
+
+
+@pytest.mark.parametrize("value", [-1, 1.5, True, "8"])
+def test_a_bad_start_pool_is_refused_with_the_value(value):
+    match = f"start_pool must be an integer >= 0 \\(0: no pool\\), got {value!r}"
+    with pytest.raises(ValueError, match=match):
+        dj.make_env("probe", start_pool=value)
+    with pytest.raises(ValueError, match=match):
+        dj.StaticConfig(task="probe", total_steps=2048, start_pool=value)
+    with pytest.raises(ValueError, match=match):
+        experiment.with_options(experiment.get_scale("tiny"), start_pool=value)
 
 
 def test_warp_refuses_more_worlds_than_its_buffers_hold_before_compiling(cheetah_rollout_on_warp):

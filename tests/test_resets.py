@@ -107,11 +107,13 @@ def _equations(jaxpr, name):
                     yield from _equations(inner, name)
 
 
-def test_env_step_under_nested_vmap_equals_the_plain_reset_everywhere():
+@pytest.mark.parametrize("start_pool", [0, 1, 2])
+def test_env_step_under_nested_vmap_equals_the_plain_reset_everywhere(start_pool):
     # 2 x 12 envs (one block of 3 slots), episodes of 10 steps started at staggered positions: 7 envs end on
     # step 1 (3 rounds), 2 on step 3 (1 round), 15 on step 5 (5 rounds), none on most steps (no round); every
-    # episode e starts from start(key, e).
-    env = envs.make_env("probe", length=10)
+    # episode e starts from start(key, e).  With a pool of 1 every step where an episode ends refills all
+    # pools; with 2, the first second ends (step 11) refill every env's pool, which then lasts to the end.
+    env = envs.make_env("probe", length=10, start_pool=start_pool)
     runs, per_run = 2, 12
     keys = jax.random.split(jax.random.PRNGKey(0), runs * per_run).reshape(runs, per_run, 2)
     state = jax.vmap(jax.vmap(env.reset))(keys)
@@ -130,16 +132,26 @@ def test_env_step_under_nested_vmap_equals_the_plain_reset_everywhere():
 
     plain_step = jax.jit(jax.vmap(jax.vmap(plain)))
     ours = theirs = state
-    ended = []
-    for i in range(12):
+    ended, refills = [], 0
+    for i in range(16):
         action = jax.random.uniform(jax.random.PRNGKey(i), (runs, per_run, env.action_size), minval=-1, maxval=1)
+        before = ours
         ours, theirs = step(ours, action), plain_step(theirs, action)
         for name in ("sim", "obs", "t", "reward", "raw_reward", "done", "episode"):
             for a, b in zip(jax.tree.leaves(getattr(ours, name)), jax.tree.leaves(getattr(theirs, name))):
                 np.testing.assert_array_equal(a, b)
         ended.append(int(np.sum(np.asarray(ours.done) > 0.5)))
+        if start_pool:
+            refills += int(np.any(np.asarray(ours.pool_first) != np.asarray(before.pool_first)))
+            # Every env's pool holds the starts of its episodes pool_first .. pool_first + P - 1.
+            for j in range(start_pool):
+                sims = jax.vmap(jax.vmap(lambda k, e: env.start(k, e)[0]))(ours.key, ours.pool_first + j)
+                pooled = jax.tree.map(lambda x: x[:, :, j], ours.pool[0])  # noqa: B023
+                for a, b in zip(jax.tree.leaves(sims), jax.tree.leaves(pooled)):
+                    np.testing.assert_array_equal(a, b)
     assert ended[:5] == [7, 0, 2, 0, 15] and ended[10] == 7  # no round, one round and several
     assert int(ours.episode.min()) >= 1
+    assert refills == {0: 0, 1: 6, 2: 1}[start_pool]  # the steps on which some env used its pool's last start
 
 
 def test_batch_at_most_counts_every_vmap_axis_while_tracing():

@@ -124,6 +124,25 @@ def test_same_key_reproduces_the_same_run():
     assert not np.array_equal(a["critic_loss"], c["critic_loss"])
 
 
+@pytest.mark.parametrize("num_envs", [1, 2])  # one env: the pool's unbatched refill; two: its merged batch
+def test_a_start_pool_changes_no_value_of_a_run(num_envs):
+    # Episodes of 8 steps: 2 x 32 episodes per env, so a pool of 3 is refilled many times; TD-Ex's branches
+    # step from states that hold the pool.  Episode e starts from start(key, e) either way.
+    probe = dict(PROBE, rollout_length=256 // num_envs, num_envs=num_envs)
+    hp = cfg.as_arrays(dj.hparams("ppo_td_ex", gamma_critic=0.99, n_extra=2, lr_actor=1e-3))
+    runs = []
+    for pool in (0, 3):
+        static = dj.StaticConfig(total_steps=256 * 2, n_max=2, start_pool=pool, **probe)
+        state, metrics = jax.jit(dj.make_train(static))(hp, jax.random.PRNGKey(5))
+        runs.append((jax.device_get(state), jax.device_get(metrics)))
+    (plain, plain_metrics), (pooled, pooled_metrics) = runs
+    assert plain.env_state.pool is None and pooled.env_state.pool is not None
+    jax.tree.map(np.testing.assert_array_equal, plain_metrics, pooled_metrics)
+    jax.tree.map(np.testing.assert_array_equal, plain.actor_params, pooled.actor_params)
+    np.testing.assert_array_equal(plain.env_state.episode, pooled.env_state.episode)
+    assert int(np.min(pooled.env_state.episode)) >= 60 // num_envs
+
+
 @pytest.fixture(scope="module")
 def trainer_pieces():
     static = dj.StaticConfig(total_steps=256 * 2, **PROBE)
