@@ -339,6 +339,9 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
     queue: Queue = Queue()
     pool = futures.ThreadPoolExecutor(preset.compile_workers)
     builders: dict[str, TaskPrograms] = {}
+    # (d) is what a sweep pays for its program, which it compiles by itself: the full program waits for the
+    # pool and compiles alone (beside 7 other compiles, humanoid's took 47 s on the H100, 2026-12-14).
+    alone: list = []
 
     def produce() -> None:
         try:
@@ -352,6 +355,9 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
                 for runs in preset.runs:
                     progs = builder.programs(runs, (task, runs) in full_at, preset.transition)
                     for name, (lowered, args) in progs.items():
+                        if name == "iteration":
+                            alone.append((task, runs, name, args, lowered))
+                            continue
                         queue.put((task, runs, name, args, pool.submit(_compile, lowered)))
                     log(f"traced {task} R={runs} ({time.perf_counter() - start:.0f} s)")
         except BaseException as error:  # noqa: BLE001 - re-raised in the timing thread
@@ -369,6 +375,10 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
         futures.wait([job[-1] for job in jobs])
     finally:
         pool.shutdown(cancel_futures=True)
+    for task, runs, name, args, lowered in alone:
+        compiled = futures.Future()
+        compiled.set_result(_compile(lowered))
+        jobs.append((task, runs, name, args, compiled))
     log(f"compiled {len(jobs)} programs ({time.perf_counter() - start:.0f} s)")
     timings: dict[tuple[str, int], dict[str, Any]] = {}
     for task, runs, name, args, future in jobs:
@@ -381,7 +391,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
         if name == "iteration":  # (d, e): compiled, not run (its rollout is 2048 sequential steps)
             trace_s = builders[task].trace_s[runs]
             report["compile"].append({"task": task, "runs": runs, "compile_s": compile_s, "trace_s": trace_s,
-                                      "concurrent_compiles": preset.compile_workers, **_memory(program)})  # fmt: skip
+                                      "concurrent_compiles": 1, **_memory(program)})  # fmt: skip
             log(f"{task} R={runs} full iteration program: trace {trace_s:.1f} s, compile {compile_s:.1f} s, "
                 f"{_memory(program)}")
             update()
@@ -652,6 +662,8 @@ def render_markdown(report: dict[str, Any]) -> str:
             mem = f"{c['program_gib']:.2f}" if "program_gib" in c else "n/a"
             trace = f"{c['trace_s']:.1f}" if "trace_s" in c else "n/a"
             lines.append(f"| {c['task']} | {c['runs']} | {trace} | {c['compile_s']:.1f} | {mem} |")
+        if all(c.get("concurrent_compiles") == 1 for c in report["compile"]):
+            lines.append("\n(d): traced, then compiled by itself after the other programs, as a sweep compiles it.")
     for b in report["brax"]:
         if "skipped" in b:
             lines.append(f"\n(f) {b['task']}: skipped ({b['skipped']})")

@@ -31,6 +31,7 @@ def test_every_phase_is_measured_for_every_run_count(report):
         assert row["trainer_over_raw"] == pytest.approx(row["trainer_steps_per_s"] / row["raw_steps_per_s"])
     (full,) = report["compile"]  # the largest R <= 150 gets the full one-iteration program compiled
     assert full["runs"] == 3 and full["compile_s"] > 0 and full["trace_s"] > 0 and full["program_gib"] > 0
+    assert full["concurrent_compiles"] == 1  # compiled by itself, as a sweep compiles its program
     assert report["projection"]["total_gpu_hours"] > 0 and report["device"]["platform"] == "cpu"
     text = bench.render_markdown(report)
     assert "| probe | 3 |" in text and "**total**" in text
@@ -38,6 +39,16 @@ def test_every_phase_is_measured_for_every_run_count(report):
     for row in report["rows"]:
         assert row["transition_ms_per_step"] > 0 and row["env_episodes_ended"] == 0
     assert "probe R = 3: 0 of 3 envs ended an episode in the env program; our env step without its auto-reset" in text
+
+
+def test_a_start_pool_adds_the_timed_refill():
+    log = []
+    pooled = bench.run_bench(dataclasses.replace(TINY, runs=(2,), full_program=False, start_pool=2), log=log.append)
+    (row,) = pooled["rows"]
+    assert row["refill_ms"] > 0 and row["env_pool_refilled"] is False  # 16-step episodes: none ends in T = 4
+    text = bench.render_markdown(pooled)
+    assert "one refill of every env's start pool" in text and "(one did not come inside the env program)" in text
+    assert "start pool of 2" in text
 
 
 def test_mjx_own_loop_column_by_hand(report):
