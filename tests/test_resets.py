@@ -154,6 +154,21 @@ def test_env_step_under_nested_vmap_equals_the_plain_reset_everywhere(start_pool
     assert refills == {0: 0, 1: 6, 2: 1}[start_pool]  # the steps on which some env used its pool's last start
 
 
+def test_an_unbatched_env_with_a_start_pool_starts_every_episode_as_without_one():
+    # One env, no vmap: the pool's refill is a plain `cond`. Episodes of 3 steps, a pool of 2: refilled every
+    # second episode; every episode e starts from start(key, e), as the packed reset gives it.
+    pooled, plain = (envs.make_env("probe", length=3, start_pool=p) for p in (2, 0))
+    step_pooled, step_plain = jax.jit(pooled.step), jax.jit(plain.step)
+    a = b = None
+    for i in range(13):
+        a = pooled.reset(jax.random.PRNGKey(4)) if a is None else step_pooled(a, jnp.full((1,), 0.3 * i - 1))
+        b = plain.reset(jax.random.PRNGKey(4)) if b is None else step_plain(b, jnp.full((1,), 0.3 * i - 1))
+        for name in ("sim", "obs", "t", "reward", "done", "episode"):
+            for x, y in zip(jax.tree.leaves(getattr(a, name)), jax.tree.leaves(getattr(b, name))):
+                np.testing.assert_array_equal(x, y)
+    assert int(a.episode) == 4 and int(a.pool_first) == 5  # refilled after episodes 2 and 4 began
+
+
 def test_batch_at_most_counts_every_vmap_axis_while_tracing():
     check = resets.batch_at_most(12, "{n} worlds")
     x = jnp.arange(12.0).reshape(3, 4)

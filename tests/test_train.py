@@ -124,7 +124,7 @@ def test_same_key_reproduces_the_same_run():
     assert not np.array_equal(a["critic_loss"], c["critic_loss"])
 
 
-@pytest.mark.parametrize("num_envs", [1, 2])  # one env: the pool's unbatched refill; two: its merged batch
+@pytest.mark.parametrize("num_envs", [1, 2])  # the envs of a run are a batch (vmap), of 1 or 2
 def test_a_start_pool_changes_no_value_of_a_run(num_envs):
     # Episodes of 8 steps: 2 x 32 episodes per env, so a pool of 3 is refilled many times; TD-Ex's branches
     # step from states that hold the pool.  Episode e starts from start(key, e) either way.
