@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from discount_jax import bench, cli, experiment as E
+from discount_jax import bench, cli, envs, experiment as E
 
 TINY = bench.Preset(tasks=("probe",), runs=(1, 3), steps=4, reps=1, brax=None, learn=(64, 4, 2))
 
@@ -257,3 +257,14 @@ def test_warp_latency_times_warp_end_to_end_on_the_cpu(tmp_path):
     assert (entry["opt_iterations"], entry["opt_ls_iterations"], entry["n_frames"]) == (4, 50, 5)
     assert entry["rows"][0]["ms_per_env_step"] > 0 and "warp-lang 1.18.0" in report["env"]
     assert "| halfcheetah | warp | 2 |" in (out / "warp_latency.md").read_text()
+
+
+def test_pool_ab_counts_the_steps_with_an_end_and_with_a_refill():
+    # Probe episodes of 4 steps, all envs in step: ends on steps 4, 8, 12 (3 envs each). A pool of 2 holds
+    # episodes 1-2, so the second end (step 8) refills it; the third end takes from the new pool.
+    pool_ab = _benchmark_script("pool_ab")
+    counted = pool_ab.count(envs.make_env("probe", length=4, start_pool=2), runs=3, steps=12)
+    assert counted == {"start_pool": 2, "steps": 12, "steps_with_an_end": 3, "steps_with_a_refill": 1,
+                       "episodes_ended": 9}  # fmt: skip
+    plain = pool_ab.count(envs.make_env("probe", length=4), runs=3, steps=12)
+    assert plain["steps_with_a_refill"] == 0 and plain["steps_with_an_end"] == 3
