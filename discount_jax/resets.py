@@ -119,15 +119,7 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.
         # The outer branch keeps the loop (and its carry) out of the common step where nothing ended.
         return lax.cond(jnp.max(count) > 0, rounds, lambda current: current, current)
 
-    @flat.def_vmap
-    def flat_rule(axis_size: int, in_batched, done, keys, t0, current):
-        # Another batch axis outside: merge it with the one we have and recurse.
-        done, keys, t0, current = _broadcast_all(axis_size, in_batched, (done, keys, t0, current))
-        inner = done.shape[1]  # explicit sizes: MJX states hold zero-size leaves
-        merge = lambda x: x.reshape((axis_size * inner,) + x.shape[2:])  # noqa: E731
-        out = flat(merge(done), merge(keys), merge(t0), jax.tree.map(merge, current))
-        out = jax.tree.map(lambda y: y.reshape((axis_size, inner) + y.shape[1:]), out)
-        return out, jax.tree.map(lambda _: True, out)
+    flat.def_vmap(_merging_rule(flat))
 
     @custom_vmap
     def fresh(done: jax.Array, key: jax.Array, t0: jax.Array, current: Any) -> Any:
@@ -135,11 +127,7 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.
         check(current, key, t0)
         return lax.cond(done > 0.5, lambda: reset(key, t0), lambda: current)
 
-    @fresh.def_vmap
-    def fresh_rule(axis_size: int, in_batched, done, key, t0, current):
-        out = flat(*_broadcast_all(axis_size, in_batched, (done, key, t0, current)))
-        return out, jax.tree.map(lambda _: True, out)
-
+    fresh.def_vmap(_flat_rule(flat))
     return fresh
 
 
@@ -158,33 +146,18 @@ def refill_pools(draw: Callable[[jax.Array, jax.Array], Any], size: int) -> Call
 
     fill = lambda key, episode: next_starts(draw, size, key, episode)  # noqa: E731
 
-    def fill_all(keys: jax.Array, episodes: jax.Array) -> Any:  # a merged batch: [n, size, ...]
-        stacked = lax.map(lambda j: jax.vmap(draw)(episodes + 1 + j, keys), jnp.arange(size, dtype=episodes.dtype))
-        return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), stacked)
-
     @custom_vmap
-    def flat(need, keys, episodes, pool, first):
-        refilled = lambda: (fill_all(keys, episodes), episodes + 1)  # noqa: E731
+    def flat(need, keys, episodes, pool, first):  # a merged batch; the draws are [n, size, ...]
+        refilled = lambda: (jax.vmap(fill)(keys, episodes), episodes + 1)  # noqa: E731
         return lax.cond(jnp.any(need > 0.5), refilled, lambda: (pool, first))
 
-    @flat.def_vmap
-    def flat_rule(axis_size: int, in_batched, need, keys, episodes, pool, first):
-        args = _broadcast_all(axis_size, in_batched, (need, keys, episodes, pool, first))
-        inner = args[0].shape[1]
-        merge = lambda x: x.reshape((axis_size * inner,) + x.shape[2:])  # noqa: E731
-        out = flat(*(jax.tree.map(merge, a) for a in args))
-        out = jax.tree.map(lambda y: y.reshape((axis_size, inner) + y.shape[1:]), out)
-        return out, jax.tree.map(lambda _: True, out)
+    flat.def_vmap(_merging_rule(flat))
 
     @custom_vmap
     def one(need, key, episode, pool, first):
         return lax.cond(need > 0.5, lambda: (fill(key, episode), episode + 1), lambda: (pool, first))
 
-    @one.def_vmap
-    def one_rule(axis_size: int, in_batched, need, key, episode, pool, first):
-        out = flat(*_broadcast_all(axis_size, in_batched, (need, key, episode, pool, first)))
-        return out, jax.tree.map(lambda _: True, out)
-
+    one.def_vmap(_flat_rule(flat))
     return one
 
 
@@ -210,22 +183,41 @@ def batch_at_most(limit: int, message: str) -> Callable[[jax.Array], jax.Array]:
         refuse(x.shape[0])
         return x
 
-    @flat.def_vmap
-    def flat_rule(axis_size: int, in_batched, x):
-        (x,) = _broadcast_all(axis_size, in_batched, (x,))
-        merged = flat(x.reshape((axis_size * x.shape[1],) + x.shape[2:]))
-        return merged.reshape(x.shape), True
+    flat.def_vmap(_merging_rule(flat))
 
     @custom_vmap
     def one(x: jax.Array) -> jax.Array:
         refuse(1)
         return x
 
-    @one.def_vmap
-    def one_rule(axis_size: int, in_batched, x):
-        return flat(*_broadcast_all(axis_size, in_batched, (x,))), True
-
+    one.def_vmap(_flat_rule(flat))
     return one
+
+
+def _merging_rule(flat: Callable) -> Callable:
+    """The `custom_vmap` rule of `flat`, a function of arguments batched on one leading axis: another batch
+    axis outside is merged with that one (outer-major), `flat` runs on the merged batch, and the result is
+    split again.  So nested `vmap`s all reach one `flat` that sees the whole batch."""
+
+    def rule(axis_size: int, in_batched, *args):
+        args = _broadcast_all(axis_size, in_batched, args)
+        inner = args[0].shape[1]  # explicit sizes (the first argument is an array): MJX states hold zero-size leaves
+        merge = lambda x: x.reshape((axis_size * inner,) + x.shape[2:])  # noqa: E731
+        out = flat(*(jax.tree.map(merge, a) for a in args))
+        out = jax.tree.map(lambda y: y.reshape((axis_size, inner) + y.shape[1:]), out)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return rule
+
+
+def _flat_rule(flat: Callable) -> Callable:
+    """The `custom_vmap` rule of an unbatched function: its first batch axis is `flat`'s merged one."""
+
+    def rule(axis_size: int, in_batched, *args):
+        out = flat(*_broadcast_all(axis_size, in_batched, args))
+        return out, jax.tree.map(lambda _: True, out)
+
+    return rule
 
 
 def _broadcast(x: jax.Array, batched: bool, size: int) -> jax.Array:
