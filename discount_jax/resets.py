@@ -201,7 +201,7 @@ def _merging_rule(flat: Callable) -> Callable:
 
     def rule(axis_size: int, in_batched, *args):
         args = _broadcast_all(axis_size, in_batched, args)
-        inner = args[0].shape[1]  # explicit sizes (the first argument is an array): MJX states hold zero-size leaves
+        inner = args[0].shape[1]  # explicit sizes: MJX states hold zero-size leaves
         merge = lambda x: x.reshape((axis_size * inner,) + x.shape[2:])  # noqa: E731
         out = flat(*(jax.tree.map(merge, a) for a in args))
         out = jax.tree.map(lambda y: y.reshape((axis_size, inner) + y.shape[1:]), out)
