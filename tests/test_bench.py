@@ -17,7 +17,8 @@ TINY = bench.Preset(tasks=("probe",), runs=(1, 3), steps=4, reps=1, brax=None, l
 
 @pytest.fixture(scope="module")
 def report():
-    return bench.run_bench(dataclasses.replace(TINY, transition=True), log=lambda message: None)
+    # Two compile workers, as the GPU preset has eight: (d) must still compile by itself.
+    return bench.run_bench(dataclasses.replace(TINY, transition=True, compile_workers=2), log=lambda message: None)
 
 
 def test_every_phase_is_measured_for_every_run_count(report):

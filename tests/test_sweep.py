@@ -298,6 +298,10 @@ def test_resume_accepts_a_sweep_begun_before_an_option_existed_and_names_what_di
         sweep._prepare(tmp_path, changed, resume=True, force=False)
     with pytest.raises(ValueError, match="differs in experiment"):
         sweep._prepare(tmp_path, {**identity, "experiment": "aux"}, resume=True, force=False)
+    # A start pool gives the same values but another env state (its checkpoints differ): no resume across it.
+    pooled = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, start_pool=8))}
+    with pytest.raises(ValueError, match="differs in start_pool"):
+        sweep._prepare(tmp_path, pooled, resume=True, force=False)
     # A sweep begun when start states were drawn otherwise has other values (and checkpoints): it cannot resume.
     now = sweep._identity([E.load_experiment("ppo-gamma")], "tiny", tiny)
     assert now["env_starts"] == envs.START_SCHEME
