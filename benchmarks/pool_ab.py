@@ -1,18 +1,19 @@
 #!/usr/bin/env python3
-"""Our env step with and without the opt-in start pool, one process, one device: a quick A/B.
+"""Our env step with and without the start pool, one process, one device: a quick A/B.
 
-  python benchmarks/pool_ab.py --task ant --runs 150 --pools 0,8 [--steps 32] [--out DIR]
+  python benchmarks/pool_ab.py --task ant --runs 150 --pools 0,8 [--steps 256] [--mjx-impl warp] [--out DIR]
 
 For each pool size P: `make_env(task, start_pool=P)`, R envs from `vmap(reset)` (all at t = 0), a `lax.scan`
 of T steps of `vmap(env.step)` with random actions (`bench`'s (a') program), compiled for every P at once
-(threads), then timed in turn (median of 3 after a warm-up). Prints each row as it is measured (a device call
-that runs out of time still shows the rows it got) and writes DIR/pool_ab.json. Episodes start in step, so at
-R >= 150 most of them end inside T = 32 steps for ant, humanoid, hopper and walker2d; a pool of P >= 2 is not
-refilled inside the window (the row says), so the refill's own cost is `bench --start-pool`'s `refill` row.
+(threads), then timed in turn, twice (A B A B; median of 3 after a warm-up each). Prints each row as it is
+measured (a device call that runs out of time still shows the rows it got) and writes DIR/pool_ab.json. At
+R >= 150 some episode ends on almost every step for ant, humanoid, hopper and walker2d, and a pool of 8 is
+refilled every 110-170 steps (`--count`): the default window of T = 256 steps holds refills, so the pool's row
+pays for them as a trainer would (each row gives the count). `--mjx-impl warp` sizes Warp for R worlds.
 
 `--count N` (any device, no timing): how often the reset work runs over N steps of random actions from the
 same start, for each P: the steps on which some env's episode ended (each runs a packed round of `masked_reset`
-when P = 0) and the steps on which the pools were refilled (P > 0).
+when P = 0) and the steps on which the pools were refilled (P > 0); and how the episodes ended (`count`).
 """
 
 from __future__ import annotations
@@ -36,24 +37,46 @@ def program(env: envs.Env, runs: int, steps: int):
     """(lowered env program, its arguments) for R envs of `env` stepping T steps."""
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), runs))
     actions = jax.random.uniform(jax.random.PRNGKey(1), (steps, runs, env.action_size), minval=-1.0, maxval=1.0)
-    run = jax.jit(lambda s, a: lax.scan(lambda c, x: (jax.vmap(env.step)(c, x), None), s, a)[0])
+
+    def one(state, action):
+        nxt = jax.vmap(env.step)(state, action)
+        return nxt, _refilled(state, nxt)
+
+    run = jax.jit(lambda s, a: lax.scan(one, s, a))
     return run.lower(states, actions), (states, actions)
 
 
+def _refilled(state: envs.EnvState, nxt: envs.EnvState) -> jax.Array:
+    """Whether this step refilled the pools (False without a pool)."""
+    return jnp.bool_(False) if state.pool_first is None else jnp.any(nxt.pool_first != state.pool_first)
+
+
 def count(env: envs.Env, runs: int, steps: int) -> dict:
-    """Steps (of `steps`) on which some episode ended, and on which the pools were refilled."""
+    """How often the reset work runs over `steps` steps of random actions, and how the episodes end.
+
+    Steps on which some episode ended (a packed `masked_reset` round without a pool) and on which the pools
+    were refilled; episodes ended, the most of them one env ended (and which env), those that lasted one
+    step, and the transitions whose raw reward or next observation was not finite (physics that blew up).
+    """
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), runs))
 
-    def one(state, key):
+    def one(carry, key):
+        state, length = carry
         action = jax.random.uniform(key, (runs, env.action_size), minval=-1.0, maxval=1.0)
         nxt = jax.vmap(env.step)(state, action)
-        refilled = jnp.any(nxt.pool_first != state.pool_first) if env.start_pool else jnp.bool_(False)
-        return nxt, (jnp.any(nxt.done > 0.5), refilled, jnp.sum(nxt.done > 0.5))
+        ended, length = nxt.done > 0.5, length + 1
+        ys = (jnp.any(ended), _refilled(state, nxt), ended, jnp.sum(ended & (length == 1)),
+              jnp.sum(~jnp.isfinite(nxt.raw_reward)), jnp.sum(~jnp.all(jnp.isfinite(nxt.obs), axis=-1)))
+        return (nxt, jnp.where(ended, 0, length)), ys
 
     keys = jax.random.split(jax.random.PRNGKey(2), steps)
-    _, (ended, refilled, episodes) = jax.jit(lambda s: lax.scan(one, s, keys))(states)
-    return {"start_pool": env.start_pool, "steps": steps, "steps_with_an_end": int(ended.sum()),
-            "steps_with_a_refill": int(refilled.sum()), "episodes_ended": int(episodes.sum())}
+    start = (states, jnp.zeros(runs, jnp.int32))
+    _, (any_end, refilled, ended, one_step, bad_reward, bad_obs) = jax.jit(lambda c: lax.scan(one, c, keys))(start)
+    return {"start_pool": env.start_pool, "steps": steps, "steps_with_an_end": int(any_end.sum()),
+            "steps_with_a_refill": int(refilled.sum()), "episodes_ended": int(ended.sum()),
+            "most_ends_of_one_env": int(ended.sum(0).max()), "env_with_most_ends": int(ended.sum(0).argmax()),
+            "one_step_episodes": int(one_step.sum()), "nonfinite_rewards": int(bad_reward.sum()),
+            "nonfinite_observations": int(bad_obs.sum())}
 
 
 def main() -> None:
@@ -61,15 +84,19 @@ def main() -> None:
     ap.add_argument("--task", default="ant")
     ap.add_argument("--runs", type=int, default=150)
     ap.add_argument("--pools", default="0,8")
-    ap.add_argument("--steps", type=int, default=32)
+    ap.add_argument("--steps", type=int, default=256)
+    ap.add_argument("--mjx-impl", default="jax", choices=("jax", "warp"))
     ap.add_argument("--out", default="results/pool_ab")
     ap.add_argument("--count", type=int, default=0, metavar="N", help="count reset rounds over N steps instead")
     args = ap.parse_args()
     pools = [int(p) for p in args.pools.split(",")]
     for p in pools:
         envs.check_start_pool(p)
+    if args.runs < 1 or args.steps < 1:
+        ap.error(f"--runs {args.runs} and --steps {args.steps} must be >= 1")
+    impl = dict(mjx_impl="warp", warp_worlds=args.runs) if args.mjx_impl == "warp" else {}
     if args.count:
-        rows = [count(envs.make_env(args.task, start_pool=p), args.runs, args.count) for p in pools]
+        rows = [count(envs.make_env(args.task, start_pool=p, **impl), args.runs, args.count) for p in pools]
         for row in rows:
             print(json.dumps(row), flush=True)
         os.makedirs(args.out, exist_ok=True)
@@ -77,27 +104,29 @@ def main() -> None:
             "task": args.task, "runs": args.runs, "date": time.strftime("%Y-%m-%d"), "rows": rows})
         return
     start = time.perf_counter()
-    made = {p: program(envs.make_env(args.task, start_pool=p), args.runs, args.steps) for p in pools}
+    made = {p: program(envs.make_env(args.task, start_pool=p, **impl), args.runs, args.steps) for p in pools}
     print(f"traced {len(made)} programs ({time.perf_counter() - start:.0f} s)", flush=True)
     with futures.ThreadPoolExecutor(len(made)) as pool:
         compiled = dict(zip(made, pool.map(lambda p: made[p][0].compile(), made)))
     print(f"compiled ({time.perf_counter() - start:.0f} s)", flush=True)
     dev = jax.devices()[0]
-    report = {"task": args.task, "runs": args.runs, "steps": args.steps, "date": time.strftime("%Y-%m-%d"),
+    report = {"task": args.task, "runs": args.runs, "steps": args.steps, "mjx_impl": args.mjx_impl,
+              "date": time.strftime("%Y-%m-%d"),
               "device": f"{dev.device_kind} ({dev.platform})", "versions": results.package_versions(), "rows": []}
-    for p, fn in compiled.items():
-        call_args = made[p][1]
-        seconds = bench._timed(fn, call_args, 3)
-        out = fn(*call_args)
-        row = {"start_pool": p, "env_ms_per_step": 1e3 * seconds / args.steps,
-               "episodes_ended": int(jnp.sum(out.t != args.steps)),
-               "refilled": None if out.pool_first is None else bool(jnp.any(out.pool_first != call_args[0].pool_first))}
-        report["rows"].append(row)
-        print(json.dumps(row), flush=True)
+    for round_ in range(2):  # A B A B: a drift of the machine shows as a difference between the rounds
+        for p, fn in compiled.items():
+            call_args = made[p][1]
+            seconds = bench._timed(fn, call_args, 3)
+            _, refilled = fn(*call_args)
+            row = {"round": round_, "start_pool": p, "env_ms_per_step": 1e3 * seconds / args.steps,
+                   "refills": int(refilled.sum())}
+            report["rows"].append(row)
+            print(json.dumps(row), flush=True)
     os.makedirs(args.out, exist_ok=True)
     results.atomic_write_json(os.path.join(args.out, "pool_ab.json"), report)
-    print(f"{report['device']}, {report['date']}: {args.task} R = {args.runs}: " + "; ".join(
-        f"pool {r['start_pool']}: {r['env_ms_per_step']:.3f} ms/step" for r in report["rows"]), flush=True)
+    print(f"{report['device']}, {report['date']}: {args.task} ({args.mjx_impl}) R = {args.runs}: " + "; ".join(
+        f"pool {r['start_pool']} ({r['refills']} refills): {r['env_ms_per_step']:.3f} ms/step"
+        for r in report["rows"]), flush=True)
 
 
 if __name__ == "__main__":

@@ -154,8 +154,9 @@ def test_mjx_tasks_get_the_mjx_own_loop_program_beside_the_raw_step():
     # (a0) is built for a MuJoCo task with our line search on (the default); lowered only, nothing compiled
     # beyond the set-up. Halfcheetah's cap of 50 line-search steps is 6 chunks of 8 (a loop bound of 48) and
     # a rest of 2 in the raw step; (a0) keeps MJX's own 50-step scan, so it has no such bound.
+    # The default start pool (8 on the MuJoCo tasks) adds its forced refill.
     programs = bench.TaskPrograms("halfcheetah", "mjx", 1, (4, 1, 1), 1).programs(1, False)
-    assert sorted(programs) == ["env", "learn", "mjx_loop", "raw", "rollout"]
+    assert sorted(programs) == ["env", "learn", "mjx_loop", "raw", "refill", "rollout"]
     raw, mjx_loop = (programs[name][0].as_text() for name in ("raw", "mjx_loop"))
     assert "dense<48>" in raw and "dense<48>" not in mjx_loop
     assert raw.count("stablehlo.while") == mjx_loop.count("stablehlo.while") + 1  # one scan -> two chunk loops
@@ -266,6 +267,8 @@ def test_pool_ab_counts_the_steps_with_an_end_and_with_a_refill():
     pool_ab = _benchmark_script("pool_ab")
     counted = pool_ab.count(envs.make_env("probe", length=4, start_pool=2), runs=3, steps=12)
     assert counted == {"start_pool": 2, "steps": 12, "steps_with_an_end": 3, "steps_with_a_refill": 1,
-                       "episodes_ended": 9}  # fmt: skip
+                       "episodes_ended": 9, "most_ends_of_one_env": 3, "env_with_most_ends": 0,
+                       "one_step_episodes": 0, "nonfinite_rewards": 0, "nonfinite_observations": 0}  # fmt: skip
     plain = pool_ab.count(envs.make_env("probe", length=4), runs=3, steps=12)
     assert plain["steps_with_a_refill"] == 0 and plain["steps_with_an_end"] == 3
+    assert pool_ab.count(envs.make_env("probe", length=1), runs=2, steps=3)["one_step_episodes"] == 6
