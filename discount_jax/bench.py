@@ -89,7 +89,7 @@ class Preset:
     mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
     transition: bool = False  # (a''): also time `Env.transition`, our env step without its auto-reset
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp in our programs and the raw limit (envs.make_env), opt-in
-    start_pool: int = 0  # P > 0: our env draws each env's next P starts ahead (envs.make_env), opt-in
+    start_pool: int | None = None  # our env draws each env's next P starts ahead; None: the default (envs.make_env)
 
 
 PRESETS = {
@@ -156,7 +156,7 @@ class TaskPrograms:
 
     def __init__(self, task: str, backend: str, steps: int, learn: tuple[int, int, int], max_runs: int,
                  mjx_solver: tuple[int, int] | None = None, mjx_linesearch_chunk: int | None = None,
-                 mjx_impl: str = "jax", start_pool: int = 0):  # fmt: skip
+                 mjx_impl: str = "jax", start_pool: int | None = None):  # fmt: skip
         rollout_length, minibatches, epochs = learn
         self.steps = steps
         self.trace_s: dict[int, float] = {}  # R -> seconds to trace and lower the full iteration program
@@ -242,7 +242,7 @@ def _synthetic_batch(shapes):
 def ours_at_brax_config(task: str, brax: BraxConfig, backend: str, reps: int,
                         mjx_solver: tuple[int, int] | None = None,
                         mjx_linesearch_chunk: int | None = None, mjx_impl: str = "jax",
-                        start_pool: int = 0) -> dict[str, Any]:  # fmt: skip
+                        start_pool: int | None = None) -> dict[str, Any]:  # fmt: skip
     """Our trainer at Brax's configuration: `num_envs` envs, GAE, the same transitions and minibatches."""
     static = cfg.StaticConfig(
         task=task, backend=backend, mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, mjx_impl=mjx_impl,
@@ -386,7 +386,8 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
         if hlo_dir is not None and name in ("raw", "env", "rollout"):
             text = program.as_text().encode()
             results.atomic_write_bytes(hlo_dir / f"{task}_R{runs}_{name}.hlo.txt.gz", gzip.compress(text))
-        row = timings.setdefault((task, runs), {"task": task, "runs": runs})
+        row = timings.setdefault((task, runs), {"task": task, "runs": runs,
+                                                "start_pool": builders[task].env.start_pool})  # resolved
         row[f"{name}_compile_s"] = compile_s
         if name == "iteration":  # (d, e): compiled, not run (its rollout is 2048 sequential steps)
             trace_s = builders[task].trace_s[runs]
@@ -579,10 +580,13 @@ def merged_programs(scale_name: str) -> list[dict[str, Any]]:
 
 
 def _pool_note(start_pool: Any) -> str:
-    if not start_pool:
-        return ""
-    return (f" Our env with a start pool of {start_pool} (`--start-pool`, opt-in: each env's next {start_pool} "
-            "episode starts drawn ahead, every env's at once when one runs out; the same values).")
+    if start_pool == 0:
+        return (" Our env without a start pool (`--start-pool 0`: a packed reset on every step where an episode "
+                "ended).")
+    size = f"the default start pool ({envs.DEFAULT_START_POOL} on the MuJoCo tasks, none on the probe)" \
+        if start_pool is None else f"a start pool of {start_pool} (`--start-pool`)"
+    return (f" Our env with {size}: each env's next episode starts drawn ahead, every env's at once when one "
+            "runs out; the same values.")
 
 
 def _solver_note(mjx_solver: Any) -> str:
@@ -746,8 +750,9 @@ def preset_from_args(args) -> Preset:
     impl = getattr(args, "mjx_impl", "jax")
     envs.check_mjx_options(changes.get("tasks", preset.tasks), args.backend, solver, chunk, impl)
     changes["mjx_impl"] = impl
-    envs.check_start_pool(getattr(args, "start_pool", 0))
-    changes["start_pool"] = getattr(args, "start_pool", 0)
+    if getattr(args, "start_pool", None) is not None:
+        envs.check_start_pool(args.start_pool)
+        changes["start_pool"] = args.start_pool
     if solver is not None:
         changes["mjx_solver"] = tuple(solver)
     if chunk is not None:

@@ -72,10 +72,10 @@ def add_mjx_impl(parser: argparse.ArgumentParser) -> None:
 
 def add_start_pool(parser: argparse.ArgumentParser) -> None:
     """`--start-pool P` (train, sweep and bench): each env's next P episode starts drawn ahead; same values."""
-    parser.add_argument("--start-pool", type=int, default=0, metavar="P",
-                        help="opt-in: each env draws its next P episode starts ahead, every env's at once when one "
-                             "runs out (the same values; 0, the default: a packed reset on every step where an "
-                             "episode ended)")  # fmt: skip
+    parser.add_argument("--start-pool", type=int, default=None, metavar="P",
+                        help="each env draws its next P episode starts ahead, every env's at once when one runs "
+                             f"out (the same values; default {envs.DEFAULT_START_POOL} on the MuJoCo tasks, none on "
+                             "the probe; 0: a packed reset on every step where an episode ended)")  # fmt: skip
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -98,7 +98,7 @@ def _train(args: argparse.Namespace) -> int:
         options["mjx_linesearch_chunk"] = args.mjx_linesearch_chunk
     if args.mjx_impl != "jax":
         options["mjx_impl"] = args.mjx_impl
-    if args.start_pool:
+    if args.start_pool is not None:
         options["start_pool"] = args.start_pool
     start = time.perf_counter()
     frame = api.run(args.task, algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)

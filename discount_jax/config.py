@@ -53,7 +53,7 @@ class StaticConfig:
     mjx_linesearch_chunk: int | None = None  # same physics; None: the default chunk, 0: MJX's loop (envs.make_env)
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env, mjx_warp.py)
     warp_runs: int = 1  # on warp: the runs the program vmaps over (sizes its shared contact buffer)
-    start_pool: int = 0  # P > 0: each env holds its next P episode starts (same values; envs.make_env)
+    start_pool: int | None = None  # each env's next P starts held (same values); None: 8 on MuJoCo (envs.make_env)
 
     def __post_init__(self) -> None:
         if self.task not in envs.TASKS:
@@ -83,7 +83,8 @@ class StaticConfig:
         if self.mjx_linesearch_chunk is not None:
             envs.check_mjx_linesearch_chunk(self.task, self.backend, self.mjx_linesearch_chunk)
         _check_int("warp_runs", self.warp_runs, low=1)
-        envs.check_start_pool(self.start_pool)
+        if self.start_pool is not None:
+            envs.check_start_pool(self.start_pool)
         envs.check_mjx_impl(self.task, self.backend, self.mjx_impl, self.warp_worlds, self.mjx_linesearch_chunk)
         if not self.hidden_sizes or any(not isinstance(h, int) or h < 1 for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be a non-empty tuple of positive integers, got {self.hidden_sizes!r}")

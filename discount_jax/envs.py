@@ -359,9 +359,23 @@ def _keep(tree: Any, *unused: Any) -> Any:
     return tree
 
 
+# Each env's pool of episode starts on the MuJoCo tasks, unless told otherwise. On one H100 (2026-12-15,
+# benchmarks/pool_ab.py, 256 steps with their refills, R = 150 / 1050) a pool of 8 took our env step from
+# 2.13-2.37 / 2.44-2.69 ms to 1.94-1.96 / 2.28 ms for ant and 2.67-2.97 / 4.68 ms to 2.49 / 3.88 ms for
+# humanoid, hopper on warp 2.30-2.36 to 1.80 ms (R = 150); the same values. The probe's reset is a few flops.
+DEFAULT_START_POOL = 8
+
+
 def check_start_pool(start_pool: Any) -> None:
     if isinstance(start_pool, bool) or not isinstance(start_pool, int) or start_pool < 0:
         raise ValueError(f"start_pool must be an integer >= 0 (0: no pool), got {start_pool!r}")
+
+
+def resolve_start_pool(task: str, start_pool: int | None) -> int:
+    """`start_pool`, or for None the default: `DEFAULT_START_POOL` on the MuJoCo tasks, none on the probe."""
+    if start_pool is not None:
+        return start_pool
+    return DEFAULT_START_POOL if task in MUJOCO_TASKS else 0
 
 
 def check_mjx_solver(task: str, backend: str, mjx_solver: Any) -> None:
@@ -425,7 +439,7 @@ def make_env(
     mjx_linesearch_chunk: int | None = None,
     mjx_impl: str = "jax",
     warp_worlds: int | None = None,
-    start_pool: int = 0,
+    start_pool: int | None = None,
     **task_kwargs: Any,
 ) -> Env:
     """The wrapped environment for `task` (SPEC §1).
@@ -447,10 +461,11 @@ def make_env(
     for `warp_worlds` worlds stepped at once (runs x envs per run x TD-Ex
     successors; a program that steps more is refused while tracing).  The
     chunked line search is MJX's JAX solver's, so warp takes none.
-    `start_pool=P` (opt-in) keeps each env's next P episode starts in its
-    state and refills every env's pool at once when one runs dry, instead of
-    resetting in packed rounds on every step where an episode ended: the same
-    values, P more starts held per env (`Env.step`).
+    `start_pool=P` keeps each env's next P episode starts in its state and
+    refills every env's pool at once when one runs dry, instead of resetting
+    in packed rounds on every step where an episode ended: the same values,
+    P more starts held per env (`Env.step`).  None (the default) is
+    `DEFAULT_START_POOL` (8) on the MuJoCo tasks and 0 (no pool) on the probe.
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")
@@ -459,7 +474,8 @@ def make_env(
     if isinstance(time_limit, bool) or not isinstance(time_limit, int) or time_limit < 1:
         raise ValueError(f"time_limit must be an integer >= 1, got {time_limit!r}")
     t0 = resolve_flip_t0(flip_t0)
-    check_start_pool(start_pool)
+    if start_pool is not None:
+        check_start_pool(start_pool)
     if mjx_solver is not None:
         check_mjx_solver(task, backend, mjx_solver)
         task_kwargs["mjx_solver"] = tuple(mjx_solver)
@@ -475,4 +491,4 @@ def make_env(
     else:
         raw = BraxTask(task, backend, **task_kwargs)
     return Env(task_name=task, task=raw, backend=backend, time_limit=time_limit, default_flip_t0=t0,
-               start_pool=start_pool)  # fmt: skip
+               start_pool=resolve_start_pool(task, start_pool))  # fmt: skip

@@ -64,7 +64,7 @@ class Scale:
     mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
     mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env); one device only in a sweep
-    start_pool: int = 0  # P > 0: each env's next P episode starts drawn ahead (envs.make_env); same values
+    start_pool: int | None = None  # each env's next P starts drawn ahead, same values; None: 8 on MuJoCo (envs)
 
     def static_options(self) -> dict[str, Any]:
         return dict(

@@ -32,8 +32,9 @@ change ant's env step on one H100 (2.170 against 2.172 ms at 150 runs, same
 machine, 2026-12-14, BENCHMARKS.md), so it was taken out again: it doubled the
 MJX state each env holds.
 
-A start pool (`refill_pools`, opt-in through `make_env(start_pool=P)`) goes the other
-way: each env holds the starts of its next P episodes, takes one with a plain
+A start pool (`refill_pools`; `make_env(start_pool=P)`, 8 by default on the
+MuJoCo tasks) goes the other way: each env holds the starts of its next P
+episodes, takes one with a plain
 select when its episode ends, and when any env of the batch has used its last,
 every env's pool is drawn again at once, P draws as wide as the whole batch.  A
 round then comes once per P episodes of the batch's fastest env rather than on

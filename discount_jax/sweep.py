@@ -460,17 +460,22 @@ def _prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
 
 
 SAME_VALUES = {"mjx_linesearch_chunk"}  # scale options a resumed sweep may change: same values (linesearch.py)
+# Scale options whose default changed after they were added: absent from a marker means the old default.
+# (`start_pool` was 0 until 2026-12-15; its default is now None, a pool of 8 on the MuJoCo tasks.)
+ABSENT_MEANS = {"start_pool": 0}
 
 
 def _differences(previous: dict, now: dict) -> list[str]:
     """Names of what differs between two sweep identities.
 
     A scale option added after a sweep began is absent from its marker: absent counts as the
-    option's default (e.g. `mjx_solver=None`), so such a sweep still resumes.  Options that change
-    how values are computed but not the values (`SAME_VALUES`) may differ.
+    option's default (e.g. `mjx_solver=None`), so such a sweep still resumes, or the default it had then
+    (`ABSENT_MEANS`).  Options that change how values are computed but not the values (`SAME_VALUES`)
+    may differ.
     """
     names = [k for k in ("experiment", "scale", "env_starts") if previous.get(k) != now.get(k)]
     defaults = {f.name: f.default for f in dataclasses.fields(exp_mod.Scale) if f.default is not dataclasses.MISSING}
+    defaults.update(ABSENT_MEANS)
     old, new = previous.get("scale_values", {}), now["scale_values"]
     for key in sorted((set(old) | set(new)) - SAME_VALUES):
         if old.get(key, json.loads(json.dumps(defaults.get(key)))) != new.get(key):

@@ -302,6 +302,17 @@ def test_resume_accepts_a_sweep_begun_before_an_option_existed_and_names_what_di
     pooled = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, start_pool=8))}
     with pytest.raises(ValueError, match="differs in start_pool"):
         sweep._prepare(tmp_path, pooled, resume=True, force=False)
+    # A marker from before the pool became the default (start_pool absent: it had none) resumes with
+    # --start-pool 0 only; the default (None, 8 on the MuJoCo tasks) is refused.
+    no_pool = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, start_pool=0))}
+    before = json.loads(json.dumps(no_pool))
+    del before["scale_values"]["start_pool"]
+    (tmp_path / "sweep.json").write_text(json.dumps(before))
+    sweep._prepare(tmp_path, no_pool, resume=True, force=False)
+    (tmp_path / "sweep.json").write_text(json.dumps(before))
+    with pytest.raises(ValueError, match="differs in start_pool"):
+        sweep._prepare(tmp_path, identity, resume=True, force=False)
+    (tmp_path / "sweep.json").write_text(json.dumps(identity))
     # A sweep begun when start states were drawn otherwise has other values (and checkpoints): it cannot resume.
     now = sweep._identity([E.load_experiment("ppo-gamma")], "tiny", tiny)
     assert now["env_starts"] == envs.START_SCHEME
