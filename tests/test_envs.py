@@ -338,6 +338,15 @@ def test_a_bad_start_pool_is_refused_with_the_value(value):
         experiment.with_options(experiment.get_scale("tiny"), start_pool=value)
 
 
+def test_the_start_pool_defaults_to_eight_on_the_mujoco_tasks_and_none_on_the_probe():
+    assert dj.make_env("hopper").start_pool == envs.DEFAULT_START_POOL == 8
+    assert dj.make_env("hopper", start_pool=0).start_pool == 0 and dj.make_env("probe").start_pool == 0
+    assert dj.StaticConfig(task="hopper", total_steps=2048).make_env().start_pool == 8
+    assert dj.StaticConfig(task="hopper", total_steps=2048, start_pool=3).make_env().start_pool == 3
+    scale = experiment.with_options(experiment.get_scale("tiny"), start_pool=0)
+    assert experiment.with_options(scale).start_pool == 0 and experiment.get_scale("tiny").start_pool is None
+
+
 def test_warp_refuses_more_worlds_than_its_buffers_hold_before_compiling(cheetah_rollout_on_warp):
     env, rollout, _ = cheetah_rollout_on_warp  # built for 4 worlds: 2 envs x 2 branches
     three = jax.random.split(jax.random.PRNGKey(1), 3)
