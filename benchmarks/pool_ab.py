@@ -55,8 +55,8 @@ def count(env: envs.Env, runs: int, steps: int) -> dict:
     """How often the reset work runs over `steps` steps of random actions, and how the episodes end.
 
     Steps on which some episode ended (a packed `masked_reset` round without a pool) and on which the pools
-    were refilled; episodes ended, the most of them one env ended (and which env), those that lasted one
-    step, and the transitions whose raw reward or next observation was not finite (physics that blew up).
+    were refilled; episodes ended, the most of them one env ended (and which env; the envs that ended one
+    on over half the steps), those that lasted one step, and the transitions whose raw reward or next observation was not finite (physics that blew up).
     """
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), runs))
 
@@ -75,6 +75,7 @@ def count(env: envs.Env, runs: int, steps: int) -> dict:
     return {"start_pool": env.start_pool, "steps": steps, "steps_with_an_end": int(any_end.sum()),
             "steps_with_a_refill": int(refilled.sum()), "episodes_ended": int(ended.sum()),
             "most_ends_of_one_env": int(ended.sum(0).max()), "env_with_most_ends": int(ended.sum(0).argmax()),
+            "envs_ending_on_over_half_the_steps": [int(i) for i in jnp.flatnonzero(ended.sum(0) > steps / 2)],
             "one_step_episodes": int(one_step.sum()), "nonfinite_rewards": int(bad_reward.sum()),
             "nonfinite_observations": int(bad_obs.sum())}
 

@@ -268,7 +268,8 @@ def test_pool_ab_counts_the_steps_with_an_end_and_with_a_refill():
     counted = pool_ab.count(envs.make_env("probe", length=4, start_pool=2), runs=3, steps=12)
     assert counted == {"start_pool": 2, "steps": 12, "steps_with_an_end": 3, "steps_with_a_refill": 1,
                        "episodes_ended": 9, "most_ends_of_one_env": 3, "env_with_most_ends": 0,
-                       "one_step_episodes": 0, "nonfinite_rewards": 0, "nonfinite_observations": 0}  # fmt: skip
+                       "envs_ending_on_over_half_the_steps": [], "one_step_episodes": 0, "nonfinite_rewards": 0, "nonfinite_observations": 0}  # fmt: skip
     plain = pool_ab.count(envs.make_env("probe", length=4), runs=3, steps=12)
     assert plain["steps_with_a_refill"] == 0 and plain["steps_with_an_end"] == 3
-    assert pool_ab.count(envs.make_env("probe", length=1), runs=2, steps=3)["one_step_episodes"] == 6
+    every_step = pool_ab.count(envs.make_env("probe", length=1), runs=2, steps=3)
+    assert every_step["one_step_episodes"] == 6 and every_step["envs_ending_on_over_half_the_steps"] == [0, 1]
