@@ -17,6 +17,10 @@ What differs from the JAX implementation, and is handled here:
   stay unbatched.  A per-env operation on the state must leave them alone (`per_world` / `with_shared`): each
   step's collision rebuilds them.
 
+Open (2026-12-15, BENCHMARKS.md "A start pool"): walker2d on warp at 150 worlds on an H100 had one env whose
+episodes ended on nearly every step (31 pool refills in 256 random-action steps, against 2 on this CPU with warp
+and 2 on the H100 with JAX); the cause is not known, so treat walker2d on warp on the GPU as suspect.
+
 Needs `warp-lang` (mujoco-mjx 3.17 pins 1.18.0). On a CPU warp compiles its kernels with `warp-clang` (30-40 ms
 per env step here, for tests only).
 """
