@@ -34,12 +34,13 @@ MJX state each env holds.
 
 A start pool (`refill_pools`; `make_env(start_pool=P)`, 8 by default on the
 MuJoCo tasks) goes the other way: each env holds the starts of its next P
-episodes, takes one with a plain
-select when its episode ends, and when any env of the batch has used its last,
-every env's pool is drawn again at once, P draws as wide as the whole batch.  A
-round then comes once per P episodes of the batch's fastest env rather than on
-nearly every step, at the price of P start states held per env (ant: 12 KB
-each, humanoid 20 KB).
+episodes, takes one with a plain select when its episode ends, and when any
+env of the batch has used its last, every env's pool is drawn again at once,
+P draws as wide as the whole batch.  A round then comes once per P episodes
+of the batch's fastest env rather than on nearly every step, at the price of
+P start states held per env (ant: 12 KB each, humanoid 20 KB).  On one H100
+(2026-12-15, BENCHMARKS.md) a pool of 8 made ant's and humanoid's env step
+6-17 % faster, refills included.
 
 The values are the same reset of the same key as the plain version, up to
 floating-point reassociation (XLA compiles a batch of K resets differently
