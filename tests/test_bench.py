@@ -23,6 +23,8 @@ def report():
 
 def test_every_phase_is_measured_for_every_run_count(report):
     assert [(r["task"], r["runs"]) for r in report["rows"]] == [("probe", 1), ("probe", 3)]
+    assert all(r["start_pool"] == 0 for r in report["rows"])  # the default resolved: none on the probe
+    assert "the default start pool (8 on the MuJoCo tasks, none on the probe)" in bench.render_markdown(report)
     for row in report["rows"]:
         for key in ("raw_ms_per_step", "env_ms_per_step", "rollout_ms_per_step", "learn_ms", "trainer_steps_per_s"):
             assert np.isfinite(row[key]) and row[key] > 0, key
@@ -47,6 +49,7 @@ def test_a_start_pool_adds_the_timed_refill():
     pooled = bench.run_bench(dataclasses.replace(TINY, runs=(2,), full_program=False, start_pool=2), log=log.append)
     (row,) = pooled["rows"]
     assert row["refill_ms"] > 0 and row["env_pool_refilled"] is False  # 16-step episodes: none ends in T = 4
+    assert row["start_pool"] == 2
     text = bench.render_markdown(pooled)
     assert "one refill of every env's start pool" in text and "(one did not come inside the env program)" in text
     assert "start pool of 2" in text
