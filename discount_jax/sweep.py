@@ -377,9 +377,14 @@ def run_sweeps(
 
 def _identity(experiments, scale_name: str, scale: exp_mod.Scale) -> dict:
     names = ",".join(e.name for e in experiments)
+    values = dataclasses.asdict(scale)
+    # The start pool as it resolves for the sweep's tasks, so that the default and `--start-pool 8` are one sweep.
+    tasks = {t for e in experiments for t in e.tasks_at(scale_name)}
+    pools = {envs.resolve_start_pool(t, scale.start_pool) for t in tasks}
+    if len(pools) == 1:
+        values["start_pool"] = pools.pop()
     # How start states are drawn changes every value: a sweep begun otherwise cannot resume (its checkpoints differ too).
-    return {"experiment": names, "scale": scale_name, "scale_values": dataclasses.asdict(scale),
-            "env_starts": envs.START_SCHEME}  # fmt: skip
+    return {"experiment": names, "scale": scale_name, "scale_values": values, "env_starts": envs.START_SCHEME}
 
 
 @dataclasses.dataclass

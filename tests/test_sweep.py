@@ -312,9 +312,17 @@ def test_resume_accepts_a_sweep_begun_before_an_option_existed_and_names_what_di
     (tmp_path / "sweep.json").write_text(json.dumps(before))
     with pytest.raises(ValueError, match="differs in start_pool"):
         sweep._prepare(tmp_path, identity, resume=True, force=False)
-    (tmp_path / "sweep.json").write_text(json.dumps(identity))
+    # The identity holds the pool as it resolves for the sweep's tasks (halfcheetah at tiny): the default
+    # and an explicit --start-pool 8 are the same sweep, --start-pool 0 is another.
+    ppo_gamma = [E.load_experiment("ppo-gamma")]
+    default, eight, none = (sweep._identity(ppo_gamma, "tiny", E.with_options(tiny, start_pool=p)) for p in (None, 8, 0))
+    assert default == eight and default["scale_values"]["start_pool"] == 8 and none["scale_values"]["start_pool"] == 0
+    (tmp_path / "sweep.json").write_text(json.dumps(default))
+    sweep._prepare(tmp_path, eight, resume=True, force=False)
+    with pytest.raises(ValueError, match="differs in start_pool"):
+        sweep._prepare(tmp_path, none, resume=True, force=False)
     # A sweep begun when start states were drawn otherwise has other values (and checkpoints): it cannot resume.
-    now = sweep._identity([E.load_experiment("ppo-gamma")], "tiny", tiny)
+    now = sweep._identity(ppo_gamma, "tiny", tiny)
     assert now["env_starts"] == envs.START_SCHEME
     (tmp_path / "sweep.json").write_text(json.dumps({k: v for k, v in now.items() if k != "env_starts"}))
     with pytest.raises(ValueError, match="differs in env_starts"):
