@@ -56,7 +56,8 @@ def count(env: envs.Env, runs: int, steps: int) -> dict:
 
     Steps on which some episode ended (a packed `masked_reset` round without a pool) and on which the pools
     were refilled; episodes ended, the most of them one env ended (and which env; the envs that ended one
-    on over half the steps), those that lasted one step, and the transitions whose raw reward or next observation was not finite (physics that blew up).
+    on over half the steps), those that lasted one step, and the transitions whose raw reward or next
+    observation was not finite (physics that blew up).
     """
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), runs))
 
