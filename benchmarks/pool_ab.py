@@ -51,13 +51,16 @@ def _refilled(state: envs.EnvState, nxt: envs.EnvState) -> jax.Array:
     return jnp.bool_(False) if state.pool_first is None else jnp.any(nxt.pool_first != state.pool_first)
 
 
-def count(env: envs.Env, runs: int, steps: int) -> dict:
+def count(env: envs.Env, runs: int, steps: int, checked: int = 8) -> dict:
     """How often the reset work runs over `steps` steps of random actions, and how the episodes end.
 
     Steps on which some episode ended (a packed `masked_reset` round without a pool) and on which the pools
     were refilled; episodes ended, the most of them one env ended (and which env; the envs that ended one
     on over half the steps), those that lasted one step, and the transitions whose raw reward or next
-    observation was not finite (physics that blew up).
+    observation was not finite (physics that blew up).  For the env with the most ends: the lengths of its
+    first episodes, the first observation entries of the state each of its first `checked` ends came from
+    and of the start it took, and `start_error`, the largest difference between a start it took and
+    `env.start(key, episode)` computed apart (0 where the reset machinery gives what it promises).
     """
     states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), runs))
 
@@ -67,18 +70,33 @@ def count(env: envs.Env, runs: int, steps: int) -> dict:
         nxt = jax.vmap(env.step)(state, action)
         ended, length = nxt.done > 0.5, length + 1
         ys = (jnp.any(ended), _refilled(state, nxt), ended, jnp.sum(ended & (length == 1)),
-              jnp.sum(~jnp.isfinite(nxt.raw_reward)), jnp.sum(~jnp.all(jnp.isfinite(nxt.obs), axis=-1)))
+              jnp.sum(~jnp.isfinite(nxt.raw_reward)), jnp.sum(~jnp.all(jnp.isfinite(nxt.obs), axis=-1)),
+              state.obs, nxt.obs, nxt.episode)
         return (nxt, jnp.where(ended, 0, length)), ys
 
     keys = jax.random.split(jax.random.PRNGKey(2), steps)
     start = (states, jnp.zeros(runs, jnp.int32))
-    _, (any_end, refilled, ended, one_step, bad_reward, bad_obs) = jax.jit(lambda c: lax.scan(one, c, keys))(start)
-    return {"start_pool": env.start_pool, "steps": steps, "steps_with_an_end": int(any_end.sum()),
-            "steps_with_a_refill": int(refilled.sum()), "episodes_ended": int(ended.sum()),
-            "most_ends_of_one_env": int(ended.sum(0).max()), "env_with_most_ends": int(ended.sum(0).argmax()),
-            "envs_ending_on_over_half_the_steps": [int(i) for i in jnp.flatnonzero(ended.sum(0) > steps / 2)],
-            "one_step_episodes": int(one_step.sum()), "nonfinite_rewards": int(bad_reward.sum()),
-            "nonfinite_observations": int(bad_obs.sum())}
+    _, ys = jax.jit(lambda c: lax.scan(one, c, keys))(start)
+    any_end, refilled, ended, one_step, bad_reward, bad_obs, before, after, episode = ys
+    ends = ended.sum(0)
+    worst = int(ends.argmax())
+    row = {"start_pool": env.start_pool, "steps": steps, "steps_with_an_end": int(any_end.sum()),
+           "steps_with_a_refill": int(refilled.sum()), "episodes_ended": int(ended.sum()),
+           "most_ends_of_one_env": int(ends.max()), "env_with_most_ends": worst,
+           "envs_ending_on_over_half_the_steps": [int(i) for i in jnp.flatnonzero(ends > steps / 2)],
+           "one_step_episodes": int(one_step.sum()), "nonfinite_rewards": int(bad_reward.sum()),
+           "nonfinite_observations": int(bad_obs.sum())}
+    at = [int(i) for i in jnp.flatnonzero(ended[:, worst])]
+    row["worst_env_lengths"] = [b - a for a, b in zip([-1] + at, at)][:16]
+    if at:
+        at = jnp.asarray(at[:checked])
+        took, which = after[at, worst], episode[at, worst]
+        expected = jax.jit(jax.vmap(lambda e: env.start(states.key[worst], e)[1]))(which)
+        row["start_error"] = float(jnp.max(jnp.abs(took - expected)))
+        row["worst_env_ends"] = [{"step": int(s), "episode": int(e), "obs_before": [round(float(x), 4) for x in b[:4]],
+                                  "start_obs": [round(float(x), 4) for x in a[:4]]}
+                                 for s, e, b, a in zip(at, which, before[at, worst], took)]
+    return row
 
 
 def main() -> None:

@@ -269,10 +269,24 @@ def test_pool_ab_counts_the_steps_with_an_end_and_with_a_refill():
     # episodes 1-2, so the second end (step 8) refills it; the third end takes from the new pool.
     pool_ab = _benchmark_script("pool_ab")
     counted = pool_ab.count(envs.make_env("probe", length=4, start_pool=2), runs=3, steps=12)
+    ends = counted.pop("worst_env_ends")
     assert counted == {"start_pool": 2, "steps": 12, "steps_with_an_end": 3, "steps_with_a_refill": 1,
                        "episodes_ended": 9, "most_ends_of_one_env": 3, "env_with_most_ends": 0,
-                       "envs_ending_on_over_half_the_steps": [], "one_step_episodes": 0, "nonfinite_rewards": 0, "nonfinite_observations": 0}  # fmt: skip
+                       "envs_ending_on_over_half_the_steps": [], "one_step_episodes": 0, "nonfinite_rewards": 0,
+                       "nonfinite_observations": 0, "worst_env_lengths": [4, 4, 4], "start_error": 0.0}  # fmt: skip
+    # The state before each end is at position 3 of 4; each start at position 0, in episodes 1, 2, 3.
+    assert [(e["step"], e["episode"], e["obs_before"][0], e["start_obs"][0]) for e in ends] == [
+        (3, 1, 0.75, 0.0), (7, 2, 0.75, 0.0), (11, 3, 0.75, 0.0)]
     plain = pool_ab.count(envs.make_env("probe", length=4), runs=3, steps=12)
     assert plain["steps_with_a_refill"] == 0 and plain["steps_with_an_end"] == 3
     every_step = pool_ab.count(envs.make_env("probe", length=1), runs=2, steps=3)
     assert every_step["one_step_episodes"] == 6 and every_step["envs_ending_on_over_half_the_steps"] == [0, 1]
+
+
+def test_pool_ab_count_sees_a_start_that_is_not_the_episodes_own():
+    # A pool filled with the starts of the wrong episodes (e + 1): the start check must say so.
+    pool_ab = _benchmark_script("pool_ab")
+    env = envs.make_env("probe", length=4, start_pool=2)
+    draw = env._draw
+    object.__setattr__(env, "_draw", lambda episode, key: draw(episode + 1, key))
+    assert pool_ab.count(env, runs=3, steps=12)["start_error"] > 0.01
