@@ -178,8 +178,11 @@ CHEETAH_KEYS = jax.random.split(jax.random.PRNGKey(9), 2)
 
 @pytest.fixture(scope="module")
 def cheetah_rollout():
-    """One compiled MJX program for every halfcheetah check: 12 steps, episodes of 5, branching at each."""
-    env = dj.make_env("halfcheetah", time_limit=5, flip_t0=2)
+    """One compiled MJX program for every halfcheetah check: 12 steps, episodes of 5, branching at each.
+
+    Without a start pool (the default on MuJoCo tasks is 8): the resets here come in packed rounds, the path the
+    warp fixture's pool is compared against."""
+    env = dj.make_env("halfcheetah", time_limit=5, flip_t0=2, start_pool=0)
     return env, jax.device_get(jax.jit(jax.vmap(cheetah_program(env)))(CHEETAH_KEYS))
 
 
