@@ -157,9 +157,9 @@ def test_mjx_tasks_get_the_mjx_own_loop_program_beside_the_raw_step():
     # (a0) is built for a MuJoCo task with our line search on (the default); lowered only, nothing compiled
     # beyond the set-up. Halfcheetah's cap of 50 line-search steps is 6 chunks of 8 (a loop bound of 48) and
     # a rest of 2 in the raw step; (a0) keeps MJX's own 50-step scan, so it has no such bound.
-    # The default start pool (8 on the MuJoCo tasks) adds its forced refill.
-    programs = bench.TaskPrograms("halfcheetah", "mjx", 1, (4, 1, 1), 1).programs(1, False)
-    assert sorted(programs) == ["env", "learn", "mjx_loop", "raw", "refill", "rollout"]
+    # Without a start pool (its refill program is tested on the probe): the reset is not what this is about.
+    programs = bench.TaskPrograms("halfcheetah", "mjx", 1, (4, 1, 1), 1, start_pool=0).programs(1, False)
+    assert sorted(programs) == ["env", "learn", "mjx_loop", "raw", "rollout"]
     raw, mjx_loop = (programs[name][0].as_text() for name in ("raw", "mjx_loop"))
     assert "dense<48>" in raw and "dense<48>" not in mjx_loop
     assert raw.count("stablehlo.while") == mjx_loop.count("stablehlo.while") + 1  # one scan -> two chunk loops
