@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One device call running a benchmark script with brax and mujoco installed, e.g. from the device tool (carry [".whl"]):
 #   bash benchmarks/device_python.sh benchmarks/linesearch_iters.py --task halfcheetah --envs 1050 --chunk 8 --out $OUT/ls
-# Output goes to the terminal and to $OUT/python.log (warnings dropped).
+# Output goes to the terminal and to $OUT/python.log (warnings dropped), and all of it to $OUT/python-full.log
+# (MuJoCo Warp's kernels print their overflow and iteration-limit warnings there).
 set -uo pipefail
 source benchmarks/device_env.sh
-python3 "$@" 2>&1 | grep --line-buffered -v -i "warn" | tee -a "$OUT/python.log"
+python3 "$@" 2>&1 | tee -a "$OUT/python-full.log" | grep --line-buffered -v -i "warn" | tee -a "$OUT/python.log"

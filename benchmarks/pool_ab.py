@@ -99,6 +99,28 @@ def count(env: envs.Env, runs: int, steps: int, checked: int = 8) -> dict:
     return row
 
 
+def parse_warp_option(text: str) -> tuple[str, int]:
+    """`NAME=INT` -> (NAME, INT) for a field of MuJoCo Warp's model options (`OptionWarp`)."""
+    from mujoco.mjx.warp import types as warp_types
+
+    name, _, value = text.partition("=")
+    allowed = sorted(f.name for f in warp_types.OptionWarp.fields())
+    if name not in allowed or not value.lstrip("-").isdigit():
+        raise SystemExit(f"--warp-option {text!r}: want NAME=INT with NAME one of {allowed}")
+    return name, int(value)
+
+
+def with_warp_option(env: envs.Env, name: str, value: int) -> None:
+    """Sets one of MuJoCo Warp's model options (`sys.opt._impl`) of a warp env in place, before it is traced.
+
+    A diagnostic: e.g. `graph_conditional=0` runs warp's solver as a fixed loop of its iterations instead of a
+    CUDA-graph `while` node that stops once every world converged (the same values where it works)."""
+    brax_env = env.task.brax_env
+    impl = brax_env.sys.opt._impl
+    kind = type(getattr(impl, name))
+    brax_env.sys = brax_env.sys.replace(opt=brax_env.sys.opt.replace(_impl=impl.replace(**{name: kind(value)})))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--task", default="ant")
@@ -108,6 +130,9 @@ def main() -> None:
     ap.add_argument("--mjx-impl", default="jax", choices=("jax", "warp"))
     ap.add_argument("--out", default="results/pool_ab")
     ap.add_argument("--count", type=int, default=0, metavar="N", help="count reset rounds over N steps instead")
+    ap.add_argument("--warp-option", action="append", default=[], metavar="NAME=INT",
+                    help="with --count on warp, also count with this MuJoCo Warp option of the model changed "
+                         "(e.g. graph_conditional=0); repeatable, one extra row per pool each")  # fmt: skip
     args = ap.parse_args()
     pools = [int(p) for p in args.pools.split(",")]
     for p in pools:
@@ -115,10 +140,19 @@ def main() -> None:
     if args.runs < 1 or args.steps < 1:
         ap.error(f"--runs {args.runs} and --steps {args.steps} must be >= 1")
     impl = dict(mjx_impl="warp", warp_worlds=args.runs) if args.mjx_impl == "warp" else {}
+    options = [parse_warp_option(o) for o in args.warp_option]
+    if options and not (args.count and args.mjx_impl == "warp"):
+        ap.error("--warp-option needs --count and --mjx-impl warp")
     if args.count:
-        rows = [count(envs.make_env(args.task, start_pool=p, **impl), args.runs, args.count) for p in pools]
-        for row in rows:
-            print(json.dumps(row), flush=True)
+        rows = []
+        for option in [None, *options]:
+            for p in pools:
+                env = envs.make_env(args.task, start_pool=p, **impl)
+                if option is not None:
+                    with_warp_option(env, *option)
+                rows.append({**count(env, args.runs, args.count), **({"warp_option": "=".join(map(str, option))}
+                                                                    if option else {})})  # fmt: skip
+                print(json.dumps(rows[-1]), flush=True)
         os.makedirs(args.out, exist_ok=True)
         results.atomic_write_json(os.path.join(args.out, "pool_count.json"), {
             "task": args.task, "runs": args.runs, "date": time.strftime("%Y-%m-%d"), "rows": rows})

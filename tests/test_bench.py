@@ -290,3 +290,15 @@ def test_pool_ab_count_sees_a_start_that_is_not_the_episodes_own():
     draw = env._draw
     object.__setattr__(env, "_draw", lambda episode, key: draw(episode + 1, key))
     assert pool_ab.count(env, runs=3, steps=12)["start_error"] > 0.01
+
+
+def test_pool_ab_changes_a_warp_option_of_the_model_and_refuses_an_unknown_one():
+    pool_ab = _benchmark_script("pool_ab")
+    assert pool_ab.parse_warp_option("graph_conditional=0") == ("graph_conditional", 0)
+    for bad in ("graph_conditional", "no_such_option=1", "graph_conditional=yes"):
+        with pytest.raises(SystemExit, match=f"--warp-option '{bad}': want NAME=INT with NAME one of"):
+            pool_ab.parse_warp_option(bad)
+    env = envs.make_env("halfcheetah", mjx_impl="warp", warp_worlds=1, start_pool=0)
+    assert env.task.brax_env.sys.opt._impl.graph_conditional is True  # MuJoCo Warp's default
+    pool_ab.with_warp_option(env, "graph_conditional", 0)
+    assert env.task.brax_env.sys.opt._impl.graph_conditional is False
