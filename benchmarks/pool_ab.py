@@ -14,6 +14,10 @@ pays for them as a trainer would (each row gives the count). `--mjx-impl warp` s
 `--count N` (any device, no timing): how often the reset work runs over N steps of random actions from the
 same start, for each P: the steps on which some env's episode ended (each runs a packed round of `masked_reset`
 when P = 0) and the steps on which the pools were refilled (P > 0); and how the episodes ended (`count`).
+`--warp-option NAME=INT` (repeatable) counts again with one of MuJoCo Warp's model options changed.
+
+`--versus-jax N` (with `--mjx-impl warp`): warp's worlds against JAX's from the same starts over N steps without
+resets, world by world (`versus_jax`), before any count; written to DIR/versus_jax.json.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -99,6 +104,44 @@ def count(env: envs.Env, runs: int, steps: int, checked: int = 8) -> dict:
     return row
 
 
+def versus_jax(task: str, runs: int, steps: int, options: list[tuple[str, int]] = ()) -> dict:
+    """Warp against MJX's JAX implementation world by world: R envs from the same starts, `steps` env steps
+    of the same random actions without resets (`Env.transition`), the largest |obs difference| of each world.
+
+    Where warp steps every world right the difference grows from float32 rounding (and, at an unconverged
+    solver, from the two stopping at different iterates); a world warp steps wrongly stands out from the first
+    steps. Gives the worst world's difference per step and the worlds whose difference after one step is over
+    100x the median world's. `options`: MuJoCo Warp model options to set first (`with_warp_option`).
+    """
+    keys = jax.random.split(jax.random.PRNGKey(0), runs)
+    obs = {}
+    for impl in ("jax", "warp"):
+        env = envs.make_env(task, start_pool=0, **(dict(mjx_impl="warp", warp_worlds=runs) if impl == "warp" else {}))
+        for option in options if impl == "warp" else ():
+            with_warp_option(env, *option)
+        acts = jax.random.uniform(jax.random.PRNGKey(1), (steps, runs, env.action_size), minval=-1.0, maxval=1.0)
+
+        def run(k, a, env=env):
+            state = jax.vmap(env.reset)(k)
+            return lax.scan(lambda s, x: (lambda n: (n, n.obs))(jax.vmap(env.transition)(s, x)), state, a)[1]
+
+        obs[impl] = np.asarray(jax.jit(run)(keys, acts))
+    return {"task": task, "runs": runs, "steps": steps, "options": ["=".join(map(str, o)) for o in options],
+            **world_report(np.abs(obs["warp"] - obs["jax"]).max(-1))}
+
+
+def world_report(diff: np.ndarray) -> dict:
+    """`versus_jax`'s summary of `diff[step, world]` (a non-finite difference counts as infinite)."""
+    diff = np.where(np.isfinite(diff), diff, np.inf)
+    first, median = diff[0], float(np.median(diff[0]))
+    worst = int(first.argmax())
+    return {"median_world_after_1": median, "worst_world_after_1": worst, "worst_after_1": float(first[worst]),
+            "worlds_over_100x_median_after_1": [int(i) for i in np.flatnonzero(first > 100 * max(median, 1e-12))],
+            "worst_world_per_step": [int(i) for i in diff.argmax(1)],
+            "worst_diff_per_step": [float(x) for x in diff.max(1)],
+            "median_diff_per_step": [float(x) for x in np.median(diff, 1)]}
+
+
 def parse_warp_option(text: str) -> tuple[str, int]:
     """`NAME=INT` -> (NAME, INT) for a field of MuJoCo Warp's model options (`OptionWarp`)."""
     from mujoco.mjx.warp import types as warp_types
@@ -130,6 +173,8 @@ def main() -> None:
     ap.add_argument("--mjx-impl", default="jax", choices=("jax", "warp"))
     ap.add_argument("--out", default="results/pool_ab")
     ap.add_argument("--count", type=int, default=0, metavar="N", help="count reset rounds over N steps instead")
+    ap.add_argument("--versus-jax", type=int, default=0, metavar="N",
+                    help="with --mjx-impl warp, first compare warp's worlds with JAX's over N steps (versus_jax)")
     ap.add_argument("--warp-option", action="append", default=[], metavar="NAME=INT",
                     help="with --count on warp, also count with this MuJoCo Warp option of the model changed "
                          "(e.g. graph_conditional=0); repeatable, one extra row per pool each")  # fmt: skip
@@ -141,8 +186,20 @@ def main() -> None:
         ap.error(f"--runs {args.runs} and --steps {args.steps} must be >= 1")
     impl = dict(mjx_impl="warp", warp_worlds=args.runs) if args.mjx_impl == "warp" else {}
     options = [parse_warp_option(o) for o in args.warp_option]
-    if options and not (args.count and args.mjx_impl == "warp"):
-        ap.error("--warp-option needs --count and --mjx-impl warp")
+    if (options or args.versus_jax) and args.mjx_impl != "warp":
+        ap.error("--warp-option and --versus-jax need --mjx-impl warp")
+    if options and not (args.count or args.versus_jax):
+        ap.error("--warp-option needs --count or --versus-jax")
+    if args.versus_jax:
+        compared = [versus_jax(args.task, args.runs, args.versus_jax, [] if o is None else [o])
+                    for o in [None, *options]]  # fmt: skip
+        for row in compared:
+            print(json.dumps(row), flush=True)
+        os.makedirs(args.out, exist_ok=True)
+        results.atomic_write_json(os.path.join(args.out, "versus_jax.json"), {"date": time.strftime("%Y-%m-%d"),
+                                                                              "rows": compared})  # fmt: skip
+        if not args.count:
+            return
     if args.count:
         rows = []
         for option in [None, *options]:

@@ -302,3 +302,15 @@ def test_pool_ab_changes_a_warp_option_of_the_model_and_refuses_an_unknown_one()
     assert env.task.brax_env.sys.opt._impl.graph_conditional is True  # MuJoCo Warp's default
     pool_ab.with_warp_option(env, "graph_conditional", 0)
     assert env.task.brax_env.sys.opt._impl.graph_conditional is False
+
+
+def test_pool_ab_versus_jax_names_the_world_that_warp_steps_wrongly():
+    pool_ab = _benchmark_script("pool_ab")
+    diff = np.full((3, 5), 1e-5)
+    diff[:, 3] = [0.5, 1.0, np.nan]  # world 3 is wrong from the first step on, then blows up
+    diff[2, :3] = 2e-5  # the others drift apart from rounding
+    got = pool_ab.world_report(diff)
+    assert got["worst_world_after_1"] == 3 and got["worlds_over_100x_median_after_1"] == [3]
+    assert got["worst_world_per_step"] == [3, 3, 3] and got["worst_diff_per_step"] == [0.5, 1.0, np.inf]
+    assert got["median_diff_per_step"] == pytest.approx([1e-5, 1e-5, 2e-5])
+    assert pool_ab.world_report(np.full((1, 4), 1e-5))["worlds_over_100x_median_after_1"] == []
