@@ -19,7 +19,10 @@ What differs from the JAX implementation, and is handled here:
 
 Open (2026-12-15, BENCHMARKS.md "A start pool"): walker2d on warp at 150 worlds on an H100 had one env whose
 episodes ended on nearly every step (31 pool refills in 256 random-action steps, against 2 on this CPU with warp
-and 2 on the H100 with JAX); the cause is not known, so treat walker2d on warp on the GPU as suspect.
+and 2 on the H100 with JAX); the cause is not known, so treat walker2d on warp on the GPU as suspect. One code
+path only the GPU takes: there MJX runs warp's calls as CUDA graphs (`GraphMode.WARP`; `GraphMode.JAX` on a CPU)
+and warp's solver as a graph `while` node (`opt.graph_conditional`); `benchmarks/pool_ab.py --count --versus-jax
+--warp-option graph_conditional=0` is the diagnosis, not yet run on a GPU.
 
 Needs `warp-lang` (mujoco-mjx 3.17 pins 1.18.0). On a CPU warp compiles its kernels with `warp-clang` (30-40 ms
 per env step here, for tests only).
