@@ -176,8 +176,8 @@ def main() -> None:
     ap.add_argument("--versus-jax", type=int, default=0, metavar="N",
                     help="with --mjx-impl warp, first compare warp's worlds with JAX's over N steps (versus_jax)")
     ap.add_argument("--warp-option", action="append", default=[], metavar="NAME=INT",
-                    help="with --count on warp, also count with this MuJoCo Warp option of the model changed "
-                         "(e.g. graph_conditional=0); repeatable, one extra row per pool each")  # fmt: skip
+                    help="with --count or --versus-jax on warp, also run them with this MuJoCo Warp option of the "
+                         "model changed (e.g. graph_conditional=0); repeatable, extra rows for each")  # fmt: skip
     args = ap.parse_args()
     pools = [int(p) for p in args.pools.split(",")]
     for p in pools:
@@ -190,14 +190,16 @@ def main() -> None:
         ap.error("--warp-option and --versus-jax need --mjx-impl warp")
     if options and not (args.count or args.versus_jax):
         ap.error("--warp-option needs --count or --versus-jax")
+    dev = jax.devices()[0]
+    made_on = {"date": time.strftime("%Y-%m-%d"), "device": f"{dev.device_kind} ({dev.platform})",
+               "versions": results.package_versions()}  # fmt: skip
     if args.versus_jax:
-        compared = [versus_jax(args.task, args.runs, args.versus_jax, [] if o is None else [o])
-                    for o in [None, *options]]  # fmt: skip
-        for row in compared:
-            print(json.dumps(row), flush=True)
+        compared = []
+        for option in [None, *options]:  # each row printed as it comes: a call cut short still shows it
+            compared.append(versus_jax(args.task, args.runs, args.versus_jax, [] if option is None else [option]))
+            print(json.dumps(compared[-1]), flush=True)
         os.makedirs(args.out, exist_ok=True)
-        results.atomic_write_json(os.path.join(args.out, "versus_jax.json"), {"date": time.strftime("%Y-%m-%d"),
-                                                                              "rows": compared})  # fmt: skip
+        results.atomic_write_json(os.path.join(args.out, "versus_jax.json"), {**made_on, "rows": compared})
         if not args.count:
             return
     if args.count:
@@ -212,7 +214,7 @@ def main() -> None:
                 print(json.dumps(rows[-1]), flush=True)
         os.makedirs(args.out, exist_ok=True)
         results.atomic_write_json(os.path.join(args.out, "pool_count.json"), {
-            "task": args.task, "runs": args.runs, "date": time.strftime("%Y-%m-%d"), "rows": rows})
+            "task": args.task, "runs": args.runs, "mjx_impl": args.mjx_impl, **made_on, "rows": rows})
         return
     start = time.perf_counter()
     made = {p: program(envs.make_env(args.task, start_pool=p, **impl), args.runs, args.steps) for p in pools}
@@ -220,10 +222,8 @@ def main() -> None:
     with futures.ThreadPoolExecutor(len(made)) as pool:
         compiled = dict(zip(made, pool.map(lambda p: made[p][0].compile(), made)))
     print(f"compiled ({time.perf_counter() - start:.0f} s)", flush=True)
-    dev = jax.devices()[0]
-    report = {"task": args.task, "runs": args.runs, "steps": args.steps, "mjx_impl": args.mjx_impl,
-              "date": time.strftime("%Y-%m-%d"),
-              "device": f"{dev.device_kind} ({dev.platform})", "versions": results.package_versions(), "rows": []}
+    report = {"task": args.task, "runs": args.runs, "steps": args.steps, "mjx_impl": args.mjx_impl, **made_on,
+              "rows": []}
     for round_ in range(2):  # A B A B: a drift of the machine shows as a difference between the rounds
         for p, fn in compiled.items():
             call_args = made[p][1]
