@@ -76,7 +76,7 @@ def count(env: envs.Env, runs: int, steps: int, checked: int = 8) -> dict:
         ended, length = nxt.done > 0.5, length + 1
         ys = (jnp.any(ended), _refilled(state, nxt), ended, jnp.sum(ended & (length == 1)),
               jnp.sum(~jnp.isfinite(nxt.raw_reward)), jnp.sum(~jnp.all(jnp.isfinite(nxt.obs), axis=-1)),
-              state.obs, nxt.obs, nxt.episode)
+              state.obs[:, :4], nxt.obs, nxt.episode)  # only 4 entries of the state before an end are reported
         return (nxt, jnp.where(ended, 0, length)), ys
 
     keys = jax.random.split(jax.random.PRNGKey(2), steps)
@@ -98,7 +98,7 @@ def count(env: envs.Env, runs: int, steps: int, checked: int = 8) -> dict:
         took, which = after[at, worst], episode[at, worst]
         expected = jax.jit(jax.vmap(lambda e: env.start(states.key[worst], e)[1]))(which)
         row["start_error"] = float(jnp.max(jnp.abs(took - expected)))
-        row["worst_env_ends"] = [{"step": int(s), "episode": int(e), "obs_before": [round(float(x), 4) for x in b[:4]],
+        row["worst_env_ends"] = [{"step": int(s), "episode": int(e), "obs_before": [round(float(x), 4) for x in b],
                                   "start_obs": [round(float(x), 4) for x in a[:4]]}
                                  for s, e, b, a in zip(at, which, before[at, worst], took)]
     return row
@@ -160,8 +160,9 @@ def with_warp_option(env: envs.Env, name: str, value: int) -> None:
     CUDA-graph `while` node that stops once every world converged (the same values where it works)."""
     brax_env = env.task.brax_env
     impl = brax_env.sys.opt._impl
-    kind = type(getattr(impl, name))
-    brax_env.sys = brax_env.sys.replace(opt=brax_env.sys.opt.replace(_impl=impl.replace(**{name: kind(value)})))
+    old = getattr(impl, name)
+    new = jnp.asarray(value, old.dtype) if isinstance(old, jax.Array) else type(old)(value)  # e.g. ccd_tolerance
+    brax_env.sys = brax_env.sys.replace(opt=brax_env.sys.opt.replace(_impl=impl.replace(**{name: new})))
 
 
 def main() -> None:
