@@ -102,13 +102,26 @@ def _select_stage(df: pd.DataFrame, stage: str | None) -> pd.DataFrame:
     return rows
 
 
+# The columns that name one run of a table (those present are used).
+RUN_KEYS = ("experiment", "stage", "task", "flip", "config", "lr_actor", "critic_lr_ratio", "seed")
+
+
 def _usable_values(df: pd.DataFrame, metric: str) -> pd.Series:
-    """The metric as float, NaN where it is non-finite or the run has diverged."""
+    """The metric as float: NaN where it is non-finite; from where a run diverged on, its last usable value.
+
+    Dropping a diverged run from the step it diverged at would leave only the runs that did not, and bias
+    the curve upwards; holding its last value keeps every run in the mean (`n_diverged` says how many).
+    """
     values = pd.to_numeric(df[metric], errors="coerce").astype(float)
-    usable = np.isfinite(values.to_numpy())
-    if "diverged" in df.columns:
-        usable &= ~_as_bool(df["diverged"]).to_numpy()
-    return values.where(usable)
+    usable = values.where(np.isfinite(values.to_numpy()))
+    if "diverged" not in df.columns:
+        return usable
+    diverged = _as_bool(df["diverged"]).to_numpy()
+    before = usable.where(~diverged)
+    keys = [k for k in RUN_KEYS if k in df.columns]
+    order = df.sort_values("env_steps", kind="stable").index
+    held = before.loc[order].groupby([df.loc[order, k] for k in keys], dropna=False, sort=False).ffill()
+    return before.where(~diverged, held.reindex(df.index))
 
 
 def learning_curves(
@@ -128,9 +141,10 @@ def learning_curves(
 
     where ``x_i`` are the runs' values of ``metric`` at that step. Only usable
     values count: a run whose value at that step is NaN or ±inf (no completed
-    episode yet, or a non-finite result), or whose ``diverged`` flag is set
-    there, is left out of that step's mean, SE and ``n`` — so ``n`` may vary
-    along a curve. With ``n == 1`` the SE is 0; with ``n == 0`` both mean and
+    episode yet, or a non-finite result) is left out of that step's mean, SE
+    and ``n`` — so ``n`` may vary along a curve.  A run whose ``diverged``
+    flag is set counts from then on with its last usable value (not dropped,
+    which would bias the curve towards the runs that did not diverge). With ``n == 1`` the SE is 0; with ``n == 0`` both mean and
     SE are NaN (the row is kept, and plots show a gap).
 
     Returns a DataFrame with columns ``task, flip, *by, env_steps, mean, se,
@@ -241,8 +255,9 @@ def _curve_frame(df: pd.DataFrame, metric: str, stage: str | None):
     search = stage == "search" and all(k in df.columns for k in SEARCH_KEYS)
     if not search:
         curves = learning_curves(df, metric, stage=stage)
-        curves["_line"] = curves["config"].astype(str)
-        line_order = _first_seen(_select_stage(df, stage)["config"].astype(str))
+        labels = _counted_labels(curves)
+        curves["_line"] = curves["config"].astype(str).map(labels)
+        line_order = [labels[c] for c in _first_seen(_select_stage(df, stage)["config"].astype(str))]
         return curves, ["task", "flip"], line_order, _line_styles(curves, line_order, False)
     curves = learning_curves(df, metric, stage=stage, by=("config", *SEARCH_KEYS))
     curves["_line"] = [_search_label(a, b) for a, b in
@@ -250,6 +265,18 @@ def _curve_frame(df: pd.DataFrame, metric: str, stage: str | None):
     combos = curves[list(SEARCH_KEYS)].drop_duplicates().sort_values(list(SEARCH_KEYS))
     line_order = [_search_label(a, b) for a, b in combos.itertuples(index=False)]
     return curves, ["task", "flip", "config"], line_order, _line_styles(curves, line_order, True)
+
+
+def _counted_labels(curves: pd.DataFrame) -> dict:
+    """Config -> legend label with its run count per panel and the runs that diverged, e.g. `PPO (n=30, 2 diverged)`."""
+    labels = {}
+    for config, line in curves.groupby(curves["config"].astype(str), sort=False):
+        per_panel = line.groupby(["task", "flip"])
+        n = sorted(set(per_panel["n"].max()))
+        diverged = int(per_panel["n_diverged"].max().sum())
+        count = f"n={n[0]}" if len(n) == 1 else f"n={n[0]}–{n[-1]}"
+        labels[config] = f"{config} ({count}" + (f", {diverged} diverged)" if diverged else ")")
+    return labels
 
 
 def _panel_order(df: pd.DataFrame, curves: pd.DataFrame, panel_keys: list) -> list:

@@ -106,15 +106,22 @@ def test_learning_curves_mean_and_se(table):
     assert p.n == 0 and np.isnan(p["mean"]) and np.isnan(p.se)
 
 
-def test_learning_curves_leave_out_diverged_runs(table):
+def test_learning_curves_hold_a_diverged_run_at_its_last_usable_value(table):
     curves = plots.learning_curves(table, "episode_return")
     base = base_value("ant", False, CONFIGS[1])
-    for iteration in (3, 4):  # inf, then a finite value flagged diverged
+    held = base + 10.0 * 2 + 2  # seed 2's value at iteration 2, the last before it diverged
+    for iteration in (3, 4):  # inf, then a finite value flagged diverged: both replaced by the held value
         p = curve_point(curves, "ant", False, CONFIGS[1], iteration)
-        assert (p.n, p.n_diverged) == (2, 1)
-        assert p["mean"] == pytest.approx(base + 10.0 * iteration + 0.5)
-        assert p.se == pytest.approx(0.5)  # std([0, 1]) / sqrt(2)
+        assert (p.n, p.n_diverged) == (3, 1)
+        values = [base + 10.0 * iteration, base + 10.0 * iteration + 1, held]
+        assert p["mean"] == pytest.approx(np.mean(values))
+        assert p.se == pytest.approx(np.std(values, ddof=1) / math.sqrt(3))
     assert curve_point(curves, "ant", False, CONFIGS[1], 2).n_diverged == 0
+
+
+def test_the_legend_gives_each_curve_its_run_count_and_the_runs_that_diverged(table):
+    labels = plots._counted_labels(plots.learning_curves(table, "episode_return"))
+    assert labels == {CONFIGS[0]: f"{CONFIGS[0]} (n=3)", CONFIGS[1]: f"{CONFIGS[1]} (n=3, 1 diverged)"}
 
 
 def test_learning_curves_search_stage_by_learning_rate(table):
