@@ -16,7 +16,7 @@ from discount_jax.train import make_train
 STATIC_FIELDS = tuple(f.name for f in dataclasses.fields(cfg.StaticConfig))
 HPARAM_KWARGS = (
     "gamma_actor", "gamma_critic", "gamma", "horizon", "fhtd_param", "n_extra", "lr_actor",
-    "critic_lr_ratio", "flip_t0", "gae_lambda", "kl_threshold", "clip_epsilon",
+    "critic_lr_ratio", "flip_t0", "gae_lambda", "kl_threshold", "clip_epsilon", "actor_weighting", "td_ex_branch",
 )  # fmt: skip
 
 

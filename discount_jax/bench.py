@@ -90,6 +90,7 @@ class Preset:
     transition: bool = False  # (a''): also time `Env.transition`, our env step without its auto-reset
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp in our programs and the raw limit (envs.make_env), opt-in
     start_pool: int | None = None  # our env draws each env's next P starts ahead; None: the default (envs.make_env)
+    clip_actions: bool = True  # our env clips actions to the control range (envs.make_env); False opts out
 
 
 PRESETS = {
@@ -156,12 +157,12 @@ class TaskPrograms:
 
     def __init__(self, task: str, backend: str, steps: int, learn: tuple[int, int, int], max_runs: int,
                  mjx_solver: tuple[int, int] | None = None, mjx_linesearch_chunk: int | None = None,
-                 mjx_impl: str = "jax", start_pool: int | None = None):  # fmt: skip
+                 mjx_impl: str = "jax", start_pool: int | None = None, clip_actions: bool = True):  # fmt: skip
         rollout_length, minibatches, epochs = learn
         self.steps = steps
         self.trace_s: dict[int, float] = {}  # R -> seconds to trace and lower the full iteration program
         options = dict(mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, mjx_impl=mjx_impl,
-                       start_pool=start_pool)  # fmt: skip
+                       start_pool=start_pool, clip_actions=clip_actions)  # fmt: skip
         # On warp every program is sized for the largest R (its shared contact buffer; smaller R use part of it).
         warp = dict(warp_runs=max_runs) if mjx_impl == "warp" else {}
         short = cfg.StaticConfig(task=task, backend=backend, total_steps=steps, rollout_length=steps,
@@ -242,11 +243,11 @@ def _synthetic_batch(shapes):
 def ours_at_brax_config(task: str, brax: BraxConfig, backend: str, reps: int,
                         mjx_solver: tuple[int, int] | None = None,
                         mjx_linesearch_chunk: int | None = None, mjx_impl: str = "jax",
-                        start_pool: int | None = None) -> dict[str, Any]:  # fmt: skip
+                        start_pool: int | None = None, clip_actions: bool = True) -> dict[str, Any]:  # fmt: skip
     """Our trainer at Brax's configuration: `num_envs` envs, GAE, the same transitions and minibatches."""
     static = cfg.StaticConfig(
         task=task, backend=backend, mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, mjx_impl=mjx_impl,
-        start_pool=start_pool,
+        start_pool=start_pool, clip_actions=clip_actions,
         num_envs=brax.num_envs, rollout_length=brax.rollout_length, total_steps=brax.steps_per_iteration,
         num_minibatches=brax.num_minibatches, epochs=brax.updates_per_batch,
     )  # fmt: skip
@@ -350,7 +351,8 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
                     log(f"deadline: {task} and the tasks after it not traced")
                     break
                 builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs), preset.mjx_solver,
-                                       preset.mjx_linesearch_chunk, preset.mjx_impl, preset.start_pool)  # fmt: skip
+                                       preset.mjx_linesearch_chunk, preset.mjx_impl, preset.start_pool,
+                                       preset.clip_actions)  # fmt: skip
                 builders[task] = builder
                 for runs in preset.runs:
                     progs = builder.programs(runs, (task, runs) in full_at, preset.transition)
@@ -425,7 +427,8 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
             continue
         entry = {"task": task, **dataclasses.asdict(preset.brax)}
         entry["ours"] = ours_at_brax_config(task, preset.brax, backend, preset.reps, preset.mjx_solver,
-                                            preset.mjx_linesearch_chunk, preset.mjx_impl, preset.start_pool)  # fmt: skip
+                                            preset.mjx_linesearch_chunk, preset.mjx_impl, preset.start_pool,
+                                            preset.clip_actions)  # fmt: skip
         log(f"{task} ours at Brax's configuration: {entry['ours']['steps_per_s']:.0f} steps/s")
         update()
         try:
@@ -525,7 +528,7 @@ def project_paper(rows: list[dict[str, Any]], scale_name: str = "paper") -> dict
     if not rates:
         return {}
     figures, total_h, longest = [], 0.0, 0.0
-    for name in exp_mod.available_experiments():
+    for name in exp_mod.paper_experiments():
         experiment = exp_mod.load_experiment(name)
         hours = 0.0
         for task in experiment.tasks_at(scale_name):
@@ -547,14 +550,14 @@ def project_paper(rows: list[dict[str, Any]], scale_name: str = "paper") -> dict
 
 
 def merged_programs(scale_name: str) -> list[dict[str, Any]]:
-    """The programs of `discount-jax sweep all` at a scale: per (task, stage, shapes), its distinct runs.
+    """The programs of the paper's figures in one sweep at a scale: per (task, stage, shapes), its distinct runs.
 
     A final stage's learning rates are chosen by its search, so they are not known here:
     a configuration two experiments share is counted once per selection metric (experiments
     that select by the same metric from the same search runs choose the same rates).
     """
     scale = exp_mod.get_scale(scale_name)
-    experiments = {n: exp_mod.load_experiment(n) for n in exp_mod.available_experiments()}
+    experiments = {n: exp_mod.load_experiment(n) for n in exp_mod.paper_experiments()}
     programs = []
     for task in dict.fromkeys(t for e in experiments.values() for t in e.tasks_at(scale_name)):
         members = [e for e in experiments.values() if task in e.tasks_at(scale_name)]
@@ -587,6 +590,12 @@ def _pool_note(start_pool: Any) -> str:
         if start_pool is None else f"a start pool of {start_pool} (`--start-pool`)"
     return (f" Our env with {size}: each env's next episode starts drawn ahead, every env's at once when one "
             "runs out; the same values.")
+
+
+def _clip_note(clip_actions: Any) -> str:
+    if clip_actions:
+        return " Our env clips each action to the task's control range before its step (the default)."
+    return " Our env passes the raw sampled action to the task (`--no-clip-actions`)."
 
 
 def _solver_note(mjx_solver: Any) -> str:
@@ -632,7 +641,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         + _solver_note(report["preset"].get("mjx_solver"))
         + _linesearch_note(report["preset"].get("mjx_linesearch_chunk"), report["preset"].get("mjx_impl"))
         + _impl_note(report["preset"].get("mjx_impl"))
-        + _pool_note(report["preset"].get("start_pool")),
+        + _pool_note(report["preset"].get("start_pool"))
+        + _clip_note(report["preset"].get("clip_actions", False)),
         "",
         "| task | R | (a) raw MJX ms/step | raw steps/s | our env ms/step | (c) rollout ms/step | (c) learn ms/iter "
         "| (b) trainer steps/s | (b)/(a) | (a0) MJX's own line search ms/step | (b)/(a0) |",
@@ -716,6 +726,7 @@ def _add_bench(sub) -> None:
     cli.add_mjx_linesearch_chunk(p)
     cli.add_mjx_impl(p)
     cli.add_start_pool(p)
+    cli.add_clip_actions(p)
 
 
 def preset_from_args(args) -> Preset:
@@ -753,6 +764,7 @@ def preset_from_args(args) -> Preset:
     if getattr(args, "start_pool", None) is not None:
         envs.check_start_pool(args.start_pool)
         changes["start_pool"] = args.start_pool
+    changes["clip_actions"] = getattr(args, "clip_actions", True)
     if solver is not None:
         changes["mjx_solver"] = tuple(solver)
     if chunk is not None:

@@ -27,12 +27,18 @@ def _add_train(sub) -> None:
     add_mjx_linesearch_chunk(p)
     add_mjx_impl(p)
     add_start_pool(p)
+    add_clip_actions(p)
     p.add_argument("--gamma-actor", type=float, default=1.0)
-    p.add_argument("--gamma-critic", type=float, default=0.99)
+    p.add_argument("--gamma-critic", type=float, default=None, help="default 0.99 (1 for ppo_fhtd)")
     p.add_argument("--gamma", type=float, default=None, help="objective discount (default: gamma-critic)")
     p.add_argument("--horizon", type=int, default=1)
     p.add_argument("--fhtd-param", type=int, default=1)
     p.add_argument("--n-extra", type=int, default=0)
+    p.add_argument("--td-ex-branch", choices=cfg.TD_EX_BRANCHES, default="paper",
+                   help="where ppo_td_ex's successors start: paper (S_t, same t) or reference (the state after the "
+                        "main step, t = 0)")  # fmt: skip
+    p.add_argument("--actor-weighting", choices=cfg.ACTOR_WEIGHTINGS, default=None,
+                   help="the actor's per-sample weight (default: the algorithm's; dis_ppo may take any)")
     p.add_argument("--lr-actor", type=float, default=3e-4)
     p.add_argument("--critic-lr-ratio", type=float, default=3.0)
     p.add_argument("--flip", action="store_true", help="flip rewards after t0 = flip_step(gamma)")
@@ -78,19 +84,30 @@ def add_start_pool(parser: argparse.ArgumentParser) -> None:
                              "the probe; 0: a packed reset on every step where an episode ended)")  # fmt: skip
 
 
+def add_clip_actions(parser: argparse.ArgumentParser) -> None:
+    """`--no-clip-actions` (train, sweep and bench): pass the raw sampled action to the task."""
+    parser.add_argument("--no-clip-actions", dest="clip_actions", action="store_false",
+                        help="opt out of clipping each action to the task's control range before its step (the "
+                             "reference's choice, the default); the task then charges control cost on the raw sample")  # fmt: skip
+
+
 def _train(args: argparse.Namespace) -> int:
     from discount_jax import api, results
 
-    gamma = args.gamma if args.gamma is not None else args.gamma_critic
+    gamma_critic = args.gamma_critic
+    if gamma_critic is None:  # hparams' default, needed here for the flip step
+        gamma_critic = 1.0 if args.algorithm == "ppo_fhtd" else 0.99
+    gamma = args.gamma if args.gamma is not None else gamma_critic
     flip_t0 = args.flip_t0
     if flip_t0 is None and args.flip:
         flip_t0 = envs.flip_step(gamma)
     out = results.prepare_out_dir(args.out, force=args.force)
     options = dict(
         rollout_length=args.rollout_length, num_envs=args.num_envs, num_minibatches=args.num_minibatches,
-        epochs=args.epochs, backend=args.backend, gamma_actor=args.gamma_actor, gamma_critic=args.gamma_critic,
+        epochs=args.epochs, backend=args.backend, gamma_actor=args.gamma_actor, gamma_critic=gamma_critic,
         gamma=gamma, horizon=args.horizon, fhtd_param=args.fhtd_param, n_extra=args.n_extra,
         lr_actor=args.lr_actor, critic_lr_ratio=args.critic_lr_ratio, flip_t0=flip_t0,
+        td_ex_branch=args.td_ex_branch, actor_weighting=args.actor_weighting,
     )  # fmt: skip
     if args.mjx_solver is not None:
         options["mjx_solver"] = args.mjx_solver
@@ -100,6 +117,7 @@ def _train(args: argparse.Namespace) -> int:
         options["mjx_impl"] = args.mjx_impl
     if args.start_pool is not None:
         options["start_pool"] = args.start_pool
+    options["clip_actions"] = args.clip_actions
     start = time.perf_counter()
     frame = api.run(args.task, algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)
     results.atomic_write_table(out / f"results.{args.format}", frame)

@@ -22,6 +22,17 @@ from discount_jax import envs
 ALGORITHMS = ("ppo", "ppo_td", "ppo_td_ex", "ppo_fhtd", "dis_ppo", "aux_ppo")
 PPO, PPO_TD, PPO_TD_EX, PPO_FHTD, DIS_PPO, AUX_PPO = range(len(ALGORITHMS))
 MC_TARGET_ALGORITHMS = (PPO, DIS_PPO, AUX_PPO)
+UNDISCOUNTED_ADVANTAGE_ALGORITHMS = (PPO_TD_EX, PPO_FHTD)  # the actor's delta uses discount 1, whatever gamma_critic
+# The actor's per-sample weight w_t of the main surrogate term, with g = gamma_actor (SPEC §4; the
+# reference's `d_scheme` names in brackets): none 1 [no], discount g^t [unbias], complement
+# 1 - g^(t+1) [comp_unbias], inverse_linear 1/(t+1) [inv_linear], log_linear log(t+1) [log_linear].
+# The last three are the reference's unpublished weightings; DisPPO may select any of the five.
+ACTOR_WEIGHTINGS = ("none", "discount", "complement", "inverse_linear", "log_linear")
+NO_WEIGHT, DISCOUNT_WEIGHT, COMPLEMENT_WEIGHT, INVERSE_LINEAR_WEIGHT, LOG_LINEAR_WEIGHT = range(len(ACTOR_WEIGHTINGS))
+# Where PPO-TD-Ex's successors start [choice]: "paper" from S_t with the same t; "reference" from the
+# state after the main step (S_{t+1}, or the next episode's start) with t = 0, as the reference's oracle.
+TD_EX_BRANCHES = ("paper", "reference")
+PAPER_BRANCH, REFERENCE_BRANCH = range(len(TD_EX_BRANCHES))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +65,7 @@ class StaticConfig:
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env, mjx_warp.py)
     warp_runs: int = 1  # on warp: the runs the program vmaps over (sizes its shared contact buffer)
     start_pool: int | None = None  # each env's next P starts held (same values); None: 8 on MuJoCo (envs.make_env)
+    clip_actions: bool = True  # [choice] actions clipped to the control range before the task's step (envs)
 
     def __post_init__(self) -> None:
         if self.task not in envs.TASKS:
@@ -85,6 +97,7 @@ class StaticConfig:
         _check_int("warp_runs", self.warp_runs, low=1)
         if self.start_pool is not None:
             envs.check_start_pool(self.start_pool)
+        envs.check_clip_actions(self.clip_actions)
         envs.check_mjx_impl(self.task, self.backend, self.mjx_impl, self.warp_worlds, self.mjx_linesearch_chunk)
         if not self.hidden_sizes or any(not isinstance(h, int) or h < 1 for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be a non-empty tuple of positive integers, got {self.hidden_sizes!r}")
@@ -106,7 +119,8 @@ class StaticConfig:
         return envs.make_env(
             self.task, backend=self.backend, time_limit=self.time_limit, mjx_solver=self.mjx_solver,
             mjx_linesearch_chunk=self.mjx_linesearch_chunk, mjx_impl=self.mjx_impl,
-            warp_worlds=self.warp_worlds, start_pool=self.start_pool, **dict(self.task_kwargs),
+            warp_worlds=self.warp_worlds, start_pool=self.start_pool, clip_actions=self.clip_actions,
+            **dict(self.task_kwargs),
         )  # fmt: skip
 
     @property
@@ -130,8 +144,9 @@ class HParams:
     whole loss; AuxPPO: `gamma**t` on the main head, `1 - gamma**t` on the aux
     head); `gamma` is the objective's discount, used for the discounted-return
     metric.  `horizon` and `fhtd_param` matter only for PPO-FHTD, `n_extra`
-    only for PPO-TD-Ex.  `flip_t0` is the reward flip step (`envs.NO_FLIP`:
-    none).
+    and `td_ex_branch` (an index of `TD_EX_BRANCHES`) only for PPO-TD-Ex.
+    `actor_weighting` (an index of `ACTOR_WEIGHTINGS`) is the main actor term's
+    weight.  `flip_t0` is the reward flip step (`envs.NO_FLIP`: none).
     """
 
     algorithm: jax.Array
@@ -147,13 +162,16 @@ class HParams:
     gae_lambda: jax.Array
     kl_threshold: jax.Array
     clip_epsilon: jax.Array
+    actor_weighting: jax.Array
+    td_ex_branch: jax.Array
 
     @property
     def lr_critic(self) -> jax.Array:
         return self.lr_actor * self.critic_lr_ratio
 
 
-INT_FIELDS = ("algorithm", "horizon", "fhtd_param", "n_extra", "flip_t0")
+INT_FIELDS = ("algorithm", "horizon", "fhtd_param", "n_extra", "flip_t0", "actor_weighting", "td_ex_branch")
+NAMED_FIELDS = {"algorithm": ALGORITHMS, "actor_weighting": ACTOR_WEIGHTINGS, "td_ex_branch": TD_EX_BRANCHES}
 HPARAM_FIELDS = tuple(f.name for f in dataclasses.fields(HParams))
 
 
@@ -161,7 +179,7 @@ def hparams(
     algorithm: str = "ppo",
     *,
     gamma_actor: float = 1.0,
-    gamma_critic: float = 0.99,
+    gamma_critic: float | None = None,
     gamma: float | None = None,
     horizon: int = 1,
     fhtd_param: int = 1,
@@ -172,17 +190,30 @@ def hparams(
     gae_lambda: float = 0.0,
     kl_threshold: float = 1.5 * 0.01,
     clip_epsilon: float = 0.2,
+    actor_weighting: str | None = None,
+    td_ex_branch: str = "paper",
 ) -> HParams:
     """One run's hyper-parameters from readable values (the paper's defaults).
 
-    `gamma` (objective discount, for the discounted-return metric) defaults to
-    `gamma_critic`.  `flip_t0=None` is no flip; `envs.flip_step(gamma)` gives
-    the paper's `t0`.  The KL gate skips the actor step when the approximate KL
-    exceeds `kl_threshold` (1.5 x 0.01, the reference's choice; the paper says
-    0.01).
+    `gamma_critic` defaults to 0.99, and to 1 for PPO-FHTD, whose heads bootstrap
+    without discount (it must be 1 there).  `gamma` (objective discount, for the
+    discounted-return metric) defaults to `gamma_critic`.  `flip_t0=None` is no
+    flip; `envs.flip_step(gamma)` gives the paper's `t0`.  The KL gate skips the
+    actor step when the approximate KL exceeds `kl_threshold` (1.5 x 0.01, the
+    reference's choice; the paper says 0.01).  `actor_weighting` (one of
+    `ACTOR_WEIGHTINGS`) defaults to the algorithm's: "discount" for DisPPO and
+    AuxPPO, "none" otherwise; DisPPO may take any.  `td_ex_branch` is one of
+    `TD_EX_BRANCHES`.
     """
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
+    if gamma_critic is None:
+        gamma_critic = 1.0 if algorithm == "ppo_fhtd" else 0.99
+    if actor_weighting is None:
+        actor_weighting = default_actor_weighting(algorithm)
+    for name, value in (("actor_weighting", actor_weighting), ("td_ex_branch", td_ex_branch)):
+        if value not in NAMED_FIELDS[name]:
+            raise ValueError(f"unknown {name} {value!r}; allowed: {', '.join(NAMED_FIELDS[name])}")
     values = dict(
         algorithm=ALGORITHMS.index(algorithm),
         gamma_actor=gamma_actor,
@@ -197,10 +228,17 @@ def hparams(
         gae_lambda=gae_lambda,
         kl_threshold=kl_threshold,
         clip_epsilon=clip_epsilon,
+        actor_weighting=ACTOR_WEIGHTINGS.index(actor_weighting),
+        td_ex_branch=TD_EX_BRANCHES.index(td_ex_branch),
     )
     hp = HParams(**{k: np.asarray(v, np.int32 if k in INT_FIELDS else np.float32) for k, v in values.items()})
     check_hparams(hp)
     return hp
+
+
+def default_actor_weighting(algorithm: str) -> str:
+    """The actor weighting an algorithm has unless told otherwise: `gamma_actor^t` for DisPPO and AuxPPO."""
+    return "discount" if algorithm in ("dis_ppo", "aux_ppo") else "none"
 
 
 def stack_hparams(grid: Sequence[HParams]) -> HParams:
@@ -243,6 +281,16 @@ def check_hparams(hp: HParams, static: StaticConfig | None = None) -> None:
     _bad("fhtd_param", p, (p == 1) | (p == 2), "1 or 2")
     _bad("n_extra", n, n >= 0, "an integer >= 0")
     _bad("n_extra", n, tdex | (n == 0), "0 unless the algorithm is ppo_td_ex")
+    gc = leaves["gamma_critic"]
+    _bad("gamma_critic", gc, ~fhtd | (gc == 1), "1 for ppo_fhtd (its heads bootstrap without discount)")
+    w, branch = leaves["actor_weighting"], leaves["td_ex_branch"]
+    _bad("actor_weighting", w, (w >= 0) & (w < len(ACTOR_WEIGHTINGS)), f"ids 0..{len(ACTOR_WEIGHTINGS) - 1} = "
+         f"{ACTOR_WEIGHTINGS}")  # fmt: skip
+    _bad("actor_weighting", w, (alg == DIS_PPO) | (w == np.where(alg == AUX_PPO, DISCOUNT_WEIGHT, NO_WEIGHT)),
+         "the algorithm's own (discount for aux_ppo, none for the others); dis_ppo may take any")  # fmt: skip
+    _bad("td_ex_branch", branch, (branch == PAPER_BRANCH) | (branch == REFERENCE_BRANCH),
+         f"ids 0..{len(TD_EX_BRANCHES) - 1} = {TD_EX_BRANCHES}")  # fmt: skip
+    _bad("td_ex_branch", branch, tdex | (branch == PAPER_BRANCH), "'paper' unless the algorithm is ppo_td_ex")
     t0 = leaves["flip_t0"]
     _bad("flip_t0", t0, t0 >= 0, "an integer >= 0 (or None for no flip)")
     if static is None:
@@ -254,13 +302,20 @@ def check_hparams(hp: HParams, static: StaticConfig | None = None) -> None:
 
 
 def hparams_table(hp: HParams) -> list[dict[str, Any]]:
-    """Readable per-configuration rows of a (stacked or single) HParams."""
+    """Readable per-configuration rows of a (stacked or single) HParams.
+
+    Ids become names; `advantage_discount` is the discount of the actor's delta that the
+    run uses (1 for PPO-TD-Ex and PPO-FHTD, `gamma_critic` otherwise).
+    """
     leaves = {name: np.atleast_1d(np.asarray(getattr(hp, name))) for name in HPARAM_FIELDS}
     rows = []
     for i in range(len(leaves["algorithm"])):
         row = {name: leaves[name][i].item() for name in HPARAM_FIELDS}
-        row["algorithm"] = ALGORITHMS[row["algorithm"]]
+        for name, names in NAMED_FIELDS.items():
+            row[name] = names[row[name]]
         row["flip_t0"] = None if row["flip_t0"] == envs.NO_FLIP else row["flip_t0"]
+        undiscounted = ALGORITHMS.index(row["algorithm"]) in UNDISCOUNTED_ADVANTAGE_ALGORITHMS
+        row["advantage_discount"] = 1.0 if undiscounted else row["gamma_critic"]
         rows.append(row)
     return rows
 

@@ -5,21 +5,25 @@ the backend, the time limit); everything that changes lives in an explicit
 `EnvState` pytree, so `reset`, `step` and `branch` are pure, jittable and
 vmappable.  One `step` applies, in order:
 
-1. the task's own dynamics `(s, a) -> (s', r, natural_terminal)`;
-2. the reward flip   `r' = r` if `t <= t0` else `-r`, with `t` the step at
+1. the action clip  `a <- clip(a, low, high)` to the task's control range before the task
+   sees it (the reference clips to the action space; `clip_actions=False` opts out): every
+   Brax task computes its control cost from the action it is given, so an unclipped action
+   would pay for, and on a flipped task earn, noise with no physical effect;
+2. the task's own dynamics `(s, a) -> (s', r, natural_terminal)`;
+3. the reward flip   `r' = r` if `t <= t0` else `-r`, with `t` the step at
    which the action was taken and `t0` carried in the state (traced: a vmapped
    grid over gamma has one `t0` per run);
-3. the time limit    `terminal = natural_terminal or t + 1 >= time_limit`
+4. the time limit    `terminal = natural_terminal or t + 1 >= time_limit`
    (a true terminal because time is in the observation);
-4. the time feature  `obs = [task_obs, t / 1000]`;
-5. auto-reset        after a terminal the next state is a *fresh* random
+5. the time feature  `obs = [task_obs, t / 1000]`;
+6. auto-reset        after a terminal the next state is a *fresh* random
    reset: episode `e` of an env starts from `reset(fold_in(key, e))`, a key
    of its own (never a start state used twice), computed only for the envs
    whose episode ended, in packed rounds (`resets.masked_reset`), or with
    `start_pool=P` drawn ahead, P per env, all envs at once
    (`resets.refill_pools`).
 
-`branch(state, actions)` applies 1-4 (no auto-reset) for N actions from the
+`branch(state, actions)` applies 1-5 (no auto-reset) for N actions from the
 same state `S_t`, leaving the main state untouched: PPO-TD-Ex's "reset the
 simulator to S_t" is a `vmap` of the transition with the state broadcast.
 """
@@ -32,6 +36,7 @@ from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from discount_jax import linesearch, mjx_warp, resets
@@ -75,10 +80,12 @@ class EnvState:
 
 
 class Task(Protocol):
-    """What a raw task provides: pure reset/step over its own state."""
+    """What a raw task provides: pure reset/step over its own state, and its control range."""
 
     observation_size: int
     action_size: int
+    action_low: np.ndarray  # [action_size] lower end of the control range
+    action_high: np.ndarray  # [action_size] upper end
 
     def reset(self, key: jax.Array) -> Any: ...
 
@@ -102,6 +109,29 @@ def flip_step(gamma: float) -> int:
     while t > 0 and gamma ** (t - 1) < FLIP_THRESHOLD:
         t -= 1
     return t
+
+
+# How a flip step follows from gamma [choice]: "paper" is `flip_step`, "reference" `reference_flip_step`.
+FLIP_RULES = ("paper", "reference")
+
+
+def reference_flip_step(gamma: float) -> int:
+    """The reference code's flip step: it keeps `r` while `t < int(log 0.05 / log gamma)`, so `t0` is one less.
+
+    Two steps before the paper's `flip_step` at each of the paper's gammas (0.99: 297 against 299).
+    """
+    flip_step(gamma)  # the same check of gamma
+    t0 = int(math.log(FLIP_THRESHOLD) / math.log(gamma)) - 1
+    if t0 < 0:
+        raise ValueError(f"reference_flip_step: gamma = {gamma!r} flips every step (t0 < 0); use a gamma above 0.05")
+    return t0
+
+
+def flip_step_by_rule(gamma: float, rule: str) -> int:
+    """`t0` for `gamma` under one of `FLIP_RULES`."""
+    if rule not in FLIP_RULES:
+        raise ValueError(f"unknown flip rule {rule!r}; allowed: {', '.join(FLIP_RULES)}")
+    return flip_step(gamma) if rule == "paper" else reference_flip_step(gamma)
 
 
 def resolve_flip_t0(flip_t0: int | None) -> int:
@@ -154,6 +184,9 @@ class BraxTask:
         shape = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape
         self.observation_size = int(shape[-1])
         self.action_size = int(self.brax_env.action_size)
+        # MuJoCo's control range of each actuator (Brax's tasks limit every one of them).
+        ctrl_range = np.asarray(self.brax_env.sys.actuator_ctrlrange, np.float32).reshape(self.action_size, 2)
+        self.action_low, self.action_high = ctrl_range[:, 0].copy(), ctrl_range[:, 1].copy()
 
     def _linesearch(self):
         # Same values, fewer idle iterations under vmap (linesearch.py); takes effect while tracing.
@@ -208,6 +241,14 @@ class ProbeTask:
     action_size: int = 1
     observation_size: int = 2
 
+    @property
+    def action_low(self) -> np.ndarray:
+        return np.full((self.action_size,), -1.0, np.float32)
+
+    @property
+    def action_high(self) -> np.ndarray:
+        return np.full((self.action_size,), 1.0, np.float32)
+
     def reset(self, key: jax.Array) -> ProbeState:
         context = jax.random.uniform(key, (1,), minval=-1.0, maxval=1.0)
         return ProbeState(position=jnp.zeros((), jnp.int32), context=context)
@@ -226,7 +267,7 @@ class ProbeTask:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Env:
-    """A task wrapped by the time feature, time limit, reward flip and auto-reset."""
+    """A task wrapped by the action clip, time feature, time limit, reward flip and auto-reset."""
 
     task_name: str
     task: Any
@@ -234,6 +275,7 @@ class Env:
     time_limit: int = DEFAULT_TIME_LIMIT
     default_flip_t0: int = NO_FLIP
     start_pool: int = 0  # P > 0: each env holds its next P episode starts (`step`)
+    clip_actions: bool = True  # [choice] the reference's clip to the control range; False: the raw action
 
     @property
     def observation_size(self) -> int:
@@ -272,10 +314,20 @@ class Env:
                 f"{self.task_name}: actions must have shape {shape} with action_size={self.action_size}, got {got}"
             )
 
+    def clip(self, action: jax.Array) -> jax.Array:
+        """The action the task sees: `clip(a, low, high)` to its control range (unchanged with `clip_actions=False`)."""
+        if not self.clip_actions:
+            return action
+        return jnp.clip(action, jnp.asarray(self.task.action_low), jnp.asarray(self.task.action_high))
+
     def transition(self, state: EnvState, action: jax.Array) -> EnvState:
-        """One step from `S_t` without auto-reset: `(S_{t+1}, R'_{t+1}, R_{t+1}, terminal)`."""
+        """One step from `S_t` without auto-reset: `(S_{t+1}, R'_{t+1}, R_{t+1}, terminal)`.
+
+        The task steps with `clip(action)`; the caller keeps the action it sampled (the policy's
+        log-probability is of the unclipped sample, as in the reference).
+        """
         self._check_action(action, 0)
-        sim, task_obs, raw_reward, natural = self.task.step(state.sim, action)
+        sim, task_obs, raw_reward, natural = self.task.step(state.sim, self.clip(action))
         t_next = state.t + 1
         done = jnp.maximum(natural.astype(jnp.float32), (t_next >= self.time_limit).astype(jnp.float32))
         raw_reward = raw_reward.astype(jnp.float32)
@@ -342,6 +394,20 @@ class Env:
                    f"built for warp_worlds={worlds} (runs x envs per run x TD-Ex successors); build it with more")  # fmt: skip
         return resets.batch_at_most(worlds, message)(done)
 
+    def branch_origin(self, state_t: EnvState, state_tp1: EnvState, from_reference: jax.Array) -> EnvState:
+        """The state PPO-TD-Ex's successors start from (any leading batch axes, a traced switch).
+
+        The paper: `S_t`, the state the main action was taken in.  [choice] The reference
+        (`from_reference`): the state after the main step, i.e. `S_{t+1}` or, when that step ended
+        the episode, the next episode's start, with `t = 0` (its oracle's `set_state` restarts the
+        time-limit counter): the time feature reads 0, the time limit is a full episode away and
+        the flip (`t > t0`) is off.  Pools are dropped: successors never reset.
+        """
+        paper = state_t.replace(pool=None, pool_first=None)
+        reference = state_tp1.replace(pool=None, pool_first=None)
+        reference = reference.replace(t=jnp.zeros_like(reference.t), obs=reference.obs.at[..., -1].set(0.0))
+        return jax.tree.map(lambda p, r: jnp.where(from_reference, r, p), paper, reference)
+
     def branch(self, state: EnvState, actions: jax.Array) -> EnvState:
         """N successors of `S_t` (same `t`), one per row of `actions` [N, action_size].
 
@@ -364,6 +430,11 @@ def _keep(tree: Any, *unused: Any) -> Any:
 # 2.13-2.37 / 2.44-2.69 ms to 1.94-1.96 / 2.28 ms for ant and 2.67-2.97 / 4.68 ms to 2.49 / 3.88 ms for
 # humanoid, hopper on warp 2.30-2.36 to 1.80 ms (R = 150); the same values. The probe's reset is a few flops.
 DEFAULT_START_POOL = 8
+
+
+def check_clip_actions(clip_actions: Any) -> None:
+    if not isinstance(clip_actions, (bool, np.bool_)):
+        raise ValueError(f"clip_actions must be True (clip to the task's control range) or False, got {clip_actions!r}")
 
 
 def check_start_pool(start_pool: Any) -> None:
@@ -440,6 +511,7 @@ def make_env(
     mjx_impl: str = "jax",
     warp_worlds: int | None = None,
     start_pool: int | None = None,
+    clip_actions: bool = True,
     **task_kwargs: Any,
 ) -> Env:
     """The wrapped environment for `task` (SPEC §1).
@@ -466,6 +538,8 @@ def make_env(
     in packed rounds on every step where an episode ended: the same values,
     P more starts held per env (`Env.step`).  None (the default) is
     `DEFAULT_START_POOL` (8) on the MuJoCo tasks and 0 (no pool) on the probe.
+    `clip_actions=True` (the default, the reference's choice) clips each action to the
+    task's control range before the task's step; False passes the raw sample.
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")
@@ -474,6 +548,7 @@ def make_env(
     if isinstance(time_limit, bool) or not isinstance(time_limit, int) or time_limit < 1:
         raise ValueError(f"time_limit must be an integer >= 1, got {time_limit!r}")
     t0 = resolve_flip_t0(flip_t0)
+    check_clip_actions(clip_actions)
     if start_pool is not None:
         check_start_pool(start_pool)
     if mjx_solver is not None:
@@ -491,4 +566,4 @@ def make_env(
     else:
         raw = BraxTask(task, backend, **task_kwargs)
     return Env(task_name=task, task=raw, backend=backend, time_limit=time_limit, default_flip_t0=t0,
-               start_pool=resolve_start_pool(task, start_pool))  # fmt: skip
+               start_pool=resolve_start_pool(task, start_pool), clip_actions=clip_actions)  # fmt: skip

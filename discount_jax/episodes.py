@@ -11,6 +11,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from discount_jax import targets
+
 # Columns of the ring, in order.
 FIELDS = (
     "episode_return",
@@ -43,7 +45,7 @@ class EpisodeStats:
         Discounted returns are `sum_k gamma^k R_{k+1}` in the episode's own time.
         Episodes finishing at the same step enter the ring in env order.
         """
-        discount = jnp.where(t == 0, 1.0, jnp.power(gamma, t.astype(jnp.float32)))
+        discount = targets.discount_weights(t, gamma)
         step = jnp.stack([raw_reward, discount * raw_reward, reward, discount * reward, jnp.ones_like(reward)], -1)
         running = self.running + step
         finished = done > 0.5

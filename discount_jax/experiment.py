@@ -26,24 +26,32 @@ SELECTION_METRICS = ("selection_return", "selection_discounted_return")
 class Config:
     """One curve: a label, an algorithm and its hyper-parameters (`hparams` keywords).
 
-    `flip_gamma` sets `flip_t0 = flip_step(flip_gamma)` on the flipped variant of a task.
+    `flip_gamma` sets the flip step of the flipped variant of a task, by `flip_rule` (one of
+    `envs.FLIP_RULES`): "paper" `flip_step(flip_gamma)`, "reference" `reference_flip_step(flip_gamma)`.
     """
 
     label: str
     algorithm: str
     options: tuple[tuple[str, Any], ...] = ()
     flip_gamma: float | None = None
+    flip_rule: str = "paper"
+
+    def __post_init__(self) -> None:
+        if self.flip_rule not in envs.FLIP_RULES:
+            raise ValueError(f"configuration {self.label!r}: unknown flip_rule {self.flip_rule!r}; "
+                             f"allowed: {', '.join(envs.FLIP_RULES)}")  # fmt: skip
 
     @classmethod
-    def of(cls, label: str, algorithm: str, *, flip_gamma: float | None = None, **options: Any) -> "Config":
-        return cls(label, algorithm, tuple(sorted(options.items())), flip_gamma)
+    def of(cls, label: str, algorithm: str, *, flip_gamma: float | None = None, flip_rule: str = "paper",
+           **options: Any) -> "Config":  # fmt: skip
+        return cls(label, algorithm, tuple(sorted(options.items())), flip_gamma, flip_rule)
 
     def hparams(self, *, flip: bool, lr_actor: float, critic_lr_ratio: float) -> cfg.HParams:
         options = dict(self.options)
         if flip:
             if self.flip_gamma is None:
                 raise ValueError(f"configuration {self.label!r} has no flip_gamma but runs on a flipped task")
-            options["flip_t0"] = envs.flip_step(self.flip_gamma)
+            options["flip_t0"] = envs.flip_step_by_rule(self.flip_gamma, self.flip_rule)
         return cfg.hparams(self.algorithm, lr_actor=lr_actor, critic_lr_ratio=critic_lr_ratio, **options)
 
 
@@ -65,12 +73,14 @@ class Scale:
     mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env); one device only in a sweep
     start_pool: int | None = None  # each env's next P starts drawn ahead, same values; None: 8 on MuJoCo (envs)
+    clip_actions: bool = True  # [choice] actions clipped to the control range (envs.make_env); False opts out
 
     def static_options(self) -> dict[str, Any]:
         return dict(
             total_steps=self.total_steps, rollout_length=self.rollout_length, num_minibatches=self.num_minibatches,
             epochs=self.epochs, num_envs=self.num_envs, mjx_solver=self.mjx_solver,
             mjx_linesearch_chunk=self.mjx_linesearch_chunk, mjx_impl=self.mjx_impl, start_pool=self.start_pool,
+            clip_actions=self.clip_actions,
         )  # fmt: skip
 
 
@@ -88,15 +98,24 @@ SCALES = {
     # The paper: 2M steps, 30 seeds, the full search with 3 seeds per combination. 2M is not a multiple
     # of the 2048-step rollout; we run the 977 whole iterations that reach it (2,000,896 steps).
     "paper": Scale(total_steps=PAPER_STEPS, seeds=30, search_seeds=3, lr_grid=PAPER_LR_GRID, chunk_iterations=25),
+    # The paper's protocol except 16 envs per run (128 steps each per iteration): the same 2,048 transitions
+    # per iteration and 977 iterations, 1/16 of the sequential env steps. NOT the paper's one-env protocol.
+    "fast": Scale(total_steps=PAPER_STEPS, seeds=30, search_seeds=3, lr_grid=PAPER_LR_GRID, chunk_iterations=25,
+                  num_envs=16, rollout_length=128, checkpoint_every=25),
 }
+# Scales whose protocol is not the paper's (a result at one of them is labelled so).
+NOT_PAPER_PROTOCOL = {"tiny": "2,048 steps, a 2-pair search, 2 seeds: a smoke test, not a result",
+                      "gpu-small": "16,384 steps, a 2-pair search, 5 seeds",
+                      "fast": "16 envs per run (the paper runs one)"}
 
 
 def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, int] | None = None,
                  mjx_linesearch_chunk: int | None = None, mjx_impl: str | None = None,
-                 start_pool: int | None = None) -> Scale:  # fmt: skip
+                 start_pool: int | None = None, clip_actions: bool | None = None) -> Scale:  # fmt: skip
     """`scale` with the opt-in protocol and physics changes (both off by default: the paper's setup),
     the line-search chunk (same values; None keeps the scale's), MJX's implementation (None keeps it) and
-    the start pool (same values, a different env state: a sweep does not resume across it; None keeps it).
+    the start pool (same values, a different env state: a sweep does not resume across it; None keeps it)
+    and the action clip (None keeps the scale's; False is the unclipped opt-out, other runs).
 
     `envs_per_run = E` runs E envs per run for `rollout_length / E` steps each: the same transitions per
     iteration, 1/E of the sequential env steps of a program.
@@ -105,6 +124,8 @@ def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, 
         raise ValueError(f"envs_per_run must be an integer >= 1, got {envs_per_run!r}")
     if start_pool is not None:
         envs.check_start_pool(start_pool)
+    if clip_actions is not None:
+        envs.check_clip_actions(clip_actions)
     if scale.rollout_length % envs_per_run:
         raise ValueError(f"envs_per_run = {envs_per_run} must divide the rollout length {scale.rollout_length}")
     return dataclasses.replace(
@@ -113,6 +134,7 @@ def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, 
         mjx_linesearch_chunk=mjx_linesearch_chunk if mjx_linesearch_chunk is not None else scale.mjx_linesearch_chunk,
         mjx_impl=mjx_impl if mjx_impl is not None else scale.mjx_impl,
         start_pool=start_pool if start_pool is not None else scale.start_pool,
+        clip_actions=clip_actions if clip_actions is not None else scale.clip_actions,
     )  # fmt: skip
 
 
@@ -132,6 +154,7 @@ class Experiment:
     flips: tuple[bool, ...] = (False,)
     tiny_tasks: tuple[str, ...] = ("halfcheetah",)
     gpu_small_tasks: tuple[str, ...] = ("halfcheetah",)
+    in_paper: bool = True  # a figure of the paper; False: beyond it (the reference's switches)
 
     def __post_init__(self) -> None:
         for task in self.tasks + self.tiny_tasks + self.gpu_small_tasks:
@@ -148,6 +171,13 @@ class Experiment:
 
     def tasks_at(self, scale: str) -> tuple[str, ...]:
         return {"tiny": self.tiny_tasks, "gpu-small": self.gpu_small_tasks}.get(scale, self.tasks)
+
+    def on_tasks(self, tasks: tuple[str, ...], scale: str) -> "Experiment":
+        """This experiment restricted to those of `tasks` it runs at `scale` (at every scale); None if none."""
+        kept = tuple(t for t in self.tasks_at(scale) if t in tasks)
+        if not kept:
+            return None
+        return dataclasses.replace(self, tasks=kept, tiny_tasks=kept, gpu_small_tasks=kept)
 
 
 def experiments_dir() -> Path:
@@ -174,6 +204,11 @@ def load_experiment(name_or_path: str) -> Experiment:
     return experiment
 
 
+def paper_experiments() -> list[str]:
+    """The experiments that are figures of the paper (`Experiment.in_paper`)."""
+    return [n for n in available_experiments() if load_experiment(n).in_paper]
+
+
 def get_scale(name: str) -> Scale:
     if name not in SCALES:
         raise ValueError(f"unknown scale {name!r}; allowed: {', '.join(SCALES)}")
@@ -195,4 +230,39 @@ def discounted_configs(gammas: tuple[float, ...] = DISCOUNTED_GAMMAS) -> tuple[C
         configs.append(Config.of(f"PPO γ={g}", "ppo", **common))
         configs.append(Config.of(f"DisPPO γ={g}", "dis_ppo", gamma_actor=g, **common))
         configs.append(Config.of(f"AuxPPO γ={g}", "aux_ppo", gamma_actor=g, **common))
+    return tuple(configs)
+
+
+TD_EX_EXTRA = (0, 1, 2, 4)
+
+
+def td_ex_configs(gamma_critic: float, td_ex_branch: str = "paper") -> tuple[Config, ...]:
+    """PPO-TD-Ex with N in {0, 1, 2, 4} extra transitions at `gamma_critic`, successors by `td_ex_branch`.
+
+    N = 0 has no successors, so its run is the same in both modes: it keeps the paper's mode (and so is
+    the same run as the paper-mode figure's, shared when both run in one sweep).
+    """
+    configs = []
+    for n in TD_EX_EXTRA:
+        branch = td_ex_branch if n else "paper"
+        label = f"N={n}" if td_ex_branch == "paper" or not n else f"N={n} ({td_ex_branch})"
+        configs.append(Config.of(label, "ppo_td_ex", gamma_critic=gamma_critic, n_extra=n, td_ex_branch=branch))
+    return tuple(configs)
+
+
+def weighting_configs(gammas: tuple[float, ...] = DISCOUNTED_GAMMAS) -> tuple[Config, ...]:
+    """Scenario 2 with every actor weighting of `config.ACTOR_WEIGHTINGS`, for each gamma.
+
+    PPO (weight 1) and DisPPO (`gamma^t`) as in `discounted_configs`, and DisPPO with the reference's
+    unpublished weightings `1 - gamma^(t+1)`, `1/(t+1)` and `log(t+1)`; `gamma_C = gamma_A = gamma`.
+    """
+    names = {"complement": "1-γ^(t+1)", "inverse_linear": "1/(t+1)", "log_linear": "log(t+1)"}
+    configs = []
+    for g in gammas:
+        common = dict(gamma_critic=g, gamma=g, flip_gamma=g)
+        configs.append(Config.of(f"PPO γ={g}", "ppo", **common))
+        configs.append(Config.of(f"DisPPO γ={g}", "dis_ppo", gamma_actor=g, **common))
+        for weighting, name in names.items():
+            configs.append(Config.of(f"DisPPO {name} γ={g}", "dis_ppo", gamma_actor=g, actor_weighting=weighting,
+                                     **common))  # fmt: skip
     return tuple(configs)

@@ -79,14 +79,15 @@ def clipped_surrogate(log_prob: jax.Array, log_prob_old: jax.Array, advantage: j
 
 
 def actor_weights(hp: cfg.HParams, t: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Per-sample weights of the main and aux surrogate terms.
+    """Per-sample weights `(w_t, w'_t)` of the main and aux surrogate terms.
 
-    PPO, PPO-TD, TD-Ex, FHTD: `(1, 0)`; DisPPO: `(g^t, 0)`; AuxPPO: `(g^t, 1 - g^t)`,
-    with `g = gamma_actor` and `t` the episode step of each sample.
+    `w_t` is the run's actor weighting (`cfg.ACTOR_WEIGHTINGS`): 1 (PPO, PPO-TD, TD-Ex,
+    FHTD), `g^t` (DisPPO, AuxPPO), or one of the reference's `1 - g^(t+1)`, `1/(t+1)`,
+    `log(t+1)` (DisPPO only); `w'_t = 1 - g^t` for AuxPPO and 0 otherwise; `g = gamma_actor`
+    and `t` the episode step of each sample.
     """
     discount = targets.discount_weights(t, hp.gamma_actor)
-    weighted = is_algorithm(hp, cfg.DIS_PPO, cfg.AUX_PPO)
-    main = jnp.where(weighted, discount, 1.0)
+    main = jnp.take(targets.actor_weightings(t, hp.gamma_actor), hp.actor_weighting, axis=0)
     aux = jnp.where(hp.algorithm == cfg.AUX_PPO, 1.0 - discount, 0.0)
     return main, aux
 

@@ -43,6 +43,25 @@ def orthogonal(scale: float = 1.0):
     return init
 
 
+def per_column_orthogonal(scale: float = 1.0):
+    """Each column `j` of a `[n, m]` kernel is `orthogonal(scale)` of shape `[n, 1]` from `fold_in(key, j)`.
+
+    A column is then a random direction of norm `scale` that depends on `j` alone, not on `m`: FHTD's
+    head `v^{j+1}` starts the same whether its program holds 16 heads or 1024 (one orthogonal
+    `[64, m]` kernel would give its columns norm `sqrt(64 / m) * scale` once `m > 64`).
+    """
+    column = orthogonal(scale)
+
+    def init(key: jax.Array, shape: Sequence[int], dtype=jnp.float32) -> jax.Array:
+        if len(shape) != 2:
+            raise ValueError(f"per-column orthogonal init is for 2-D kernels, got shape {tuple(shape)}")
+        rows, cols = shape
+        columns = jax.vmap(lambda j: column(jax.random.fold_in(key, j), (rows, 1))[:, 0])(jnp.arange(cols))
+        return columns.T.astype(dtype)
+
+    return init
+
+
 def _dense(features: int, scale: float, name: str) -> nn.Dense:
     """Orthogonal init with gain `scale`, zero bias (the reference's `layer_init`)."""
     return nn.Dense(features, kernel_init=orthogonal(scale), bias_init=nn.initializers.zeros, name=name)
@@ -93,7 +112,8 @@ class Critic(nn.Module):
         h = Trunk(self.hidden_sizes, name="trunk")(obs)
         value = _dense(1, 1e-3, "value")(h)[..., 0]
         if self.h_max:
-            heads = _dense(self.h_max, 1e-3, "fhtd_heads")(h)
+            heads = nn.Dense(self.h_max, kernel_init=per_column_orthogonal(1e-3), bias_init=nn.initializers.zeros,
+                             name="fhtd_heads")(h)  # fmt: skip
         else:
             heads = jnp.zeros(value.shape + (0,), value.dtype)
         return value, heads

@@ -384,7 +384,8 @@ def _identity(experiments, scale_name: str, scale: exp_mod.Scale) -> dict:
     if len(pools) == 1:
         values["start_pool"] = pools.pop()
     # How start states are drawn changes every value: a sweep begun otherwise cannot resume (its checkpoints differ too).
-    return {"experiment": names, "scale": scale_name, "scale_values": values, "env_starts": envs.START_SCHEME}
+    return {"experiment": names, "scale": scale_name, "scale_values": values, "env_starts": envs.START_SCHEME,
+            "tasks": sorted(tasks)}
 
 
 @dataclasses.dataclass
@@ -454,9 +455,15 @@ def _prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
         previous = json.loads(marker.read_text())
         differences = _differences(previous, json.loads(json.dumps(identity)))
         if differences:
+            why = ""
+            if "clip_actions" in differences:
+                was = previous.get("scale_values", {}).get("clip_actions", ABSENT_MEANS["clip_actions"])
+                why = (f"; its runs {'clipped' if was else 'did not clip'} actions to the control range, so its "
+                       f"runs are different runs: resume {'without' if was else 'with'} --no-clip-actions, or "
+                       "start anew in another directory")  # fmt: skip
             raise ValueError(f"{out} holds a different sweep ({previous['experiment']} at {previous['scale']}; "
                              f"differs in {', '.join(differences)}); resume needs the same experiment, scale "
-                             "and options")  # fmt: skip
+                             f"and options{why}")  # fmt: skip
     if force:
         for name in ("checkpoints", "stages", "plots"):
             shutil.rmtree(out / name, ignore_errors=True)
@@ -466,8 +473,9 @@ def _prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
 
 SAME_VALUES = {"mjx_linesearch_chunk"}  # scale options a resumed sweep may change: same values (linesearch.py)
 # Scale options whose default changed after they were added: absent from a marker means the old default.
-# (`start_pool` was 0 until 2026-12-15; its default is now None, a pool of 8 on the MuJoCo tasks.)
-ABSENT_MEANS = {"start_pool": 0}
+# (`start_pool` was 0 before it had a default of None, a pool of 8 on the MuJoCo tasks; actions were
+# unclipped before `clip_actions` existed.)
+ABSENT_MEANS = {"start_pool": 0, "clip_actions": False}
 
 
 def _differences(previous: dict, now: dict) -> list[str]:
@@ -479,6 +487,8 @@ def _differences(previous: dict, now: dict) -> list[str]:
     may differ.
     """
     names = [k for k in ("experiment", "scale", "env_starts") if previous.get(k) != now.get(k)]
+    if "tasks" in previous and previous["tasks"] != now.get("tasks"):  # recorded since `--tasks` exists
+        names.append("tasks")
     defaults = {f.name: f.default for f in dataclasses.fields(exp_mod.Scale) if f.default is not dataclasses.MISSING}
     defaults.update(ABSENT_MEANS)
     old, new = previous.get("scale_values", {}), now["scale_values"]
@@ -510,8 +520,9 @@ def _stage(plan: StagePlan, name: str, scale, out, resume, progress, stop_after)
 def _add_sweep(sub) -> None:
     p = sub.add_parser("sweep", help="run experiments' grids x seeds, with the learning-rate search")
     p.add_argument("experiment", help="a name in experiments/, the path of an experiment file, a comma-separated "
-                                      "list of them or 'all': several share programs, outputs in OUT/NAME/")  # fmt: skip
+                                      "list of them or 'all' (the paper's figures): several share programs, outputs in OUT/NAME/")  # fmt: skip
     p.add_argument("--scale", default="tiny", help=f"one of {', '.join(exp_mod.SCALES)}")
+    p.add_argument("--tasks", default=None, help="comma-separated tasks: run only these of the experiments' tasks")
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--resume", action="store_true", help="continue a killed sweep in --out")
     p.add_argument("--force", action="store_true", help="start anew in a non-empty --out")
@@ -525,23 +536,40 @@ def _add_sweep(sub) -> None:
     cli.add_mjx_linesearch_chunk(p)
     cli.add_mjx_impl(p)
     cli.add_start_pool(p)
+    cli.add_clip_actions(p)
 
 
 def experiments_named(spec: str) -> list[exp_mod.Experiment]:
-    """`NAME`, `PATH`, `A,B,...` or `all` (every experiment in experiments/) -> the experiments."""
-    names = exp_mod.available_experiments() if spec == "all" else [n.strip() for n in spec.split(",") if n.strip()]
+    """`NAME`, `PATH`, `A,B,...` or `all` (every figure of the paper in experiments/) -> the experiments."""
+    names = exp_mod.paper_experiments() if spec == "all" else [n.strip() for n in spec.split(",") if n.strip()]
     if not names:
         raise ValueError(f"no experiment in {spec!r}: give a name, a path, a comma-separated list or 'all'")
     return [exp_mod.load_experiment(n) for n in names]
+
+
+def on_tasks(experiments: list[exp_mod.Experiment], tasks: tuple[str, ...], scale_name: str) -> list:
+    """The experiments restricted to `tasks` (those that run none of them are left out)."""
+    for task in tasks:
+        if task not in envs.TASKS:
+            raise ValueError(f"--tasks: unknown task {task!r}; allowed: {', '.join(envs.TASKS)}")
+    kept = [r for r in (e.on_tasks(tasks, scale_name) for e in experiments) if r is not None]
+    if not kept:
+        runs = sorted({t for e in experiments for t in e.tasks_at(scale_name)})
+        raise ValueError(f"--tasks {','.join(tasks)}: no experiment runs any of them at this scale (they run "
+                         f"{', '.join(runs)})")  # fmt: skip
+    return kept
 
 
 def _sweep(args) -> int:
     if args.distributed:
         jax.distributed.initialize()
     experiments = experiments_named(args.experiment)
+    if args.tasks:
+        experiments = on_tasks(experiments, tuple(t.strip() for t in args.tasks.split(",") if t.strip()), args.scale)
     scale = exp_mod.with_options(exp_mod.get_scale(args.scale), envs_per_run=args.envs_per_run,
                                  mjx_solver=args.mjx_solver, mjx_linesearch_chunk=args.mjx_linesearch_chunk,
-                                 mjx_impl=args.mjx_impl, start_pool=args.start_pool)  # fmt: skip
+                                 mjx_impl=args.mjx_impl, start_pool=args.start_pool,
+                                 clip_actions=args.clip_actions)  # fmt: skip
     tasks = list(dict.fromkeys(t for e in experiments for t in e.tasks_at(args.scale)))
     envs.check_mjx_options(tasks, "mjx", args.mjx_solver, args.mjx_linesearch_chunk, args.mjx_impl)
     if args.mjx_impl == "warp":

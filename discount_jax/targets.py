@@ -77,3 +77,13 @@ def select_head(heads: jax.Array, horizon: jax.Array) -> jax.Array:
 def discount_weights(t: jax.Array, gamma: jax.Array) -> jax.Array:
     """`gamma^t` with `t` the episode step of each sample (`0^0 = 1`)."""
     return jnp.where(t == 0, 1.0, jnp.power(gamma, t.astype(jnp.float32)))
+
+
+def actor_weightings(t: jax.Array, gamma: jax.Array) -> jax.Array:
+    """Every actor weighting of `config.ACTOR_WEIGHTINGS` at steps `t`, stacked on a leading axis of 5:
+
+    `1`, `gamma^t`, `1 - gamma^(t+1)`, `1 / (t+1)`, `log(t+1)`.
+    """
+    discount = discount_weights(t, gamma)
+    t_plus_1 = t.astype(jnp.float32) + 1.0
+    return jnp.stack([jnp.ones_like(discount), discount, 1.0 - discount * gamma, 1.0 / t_plus_1, jnp.log(t_plus_1)])

@@ -133,17 +133,21 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
         mean, std, _, _ = actor.apply(actor_params, obs)
         action = mean + std * jax.random.normal(key_action, mean.shape)
         log_prob = networks.gaussian_log_prob(action, mean, std)
+        nxt = batch_env_step(env_state, action)
+        normalizer = normalizer.update(nxt.obs)
+        next_obs = normalizer.normalize(nxt.obs)
         if n_max:
+            # Successors take actions of pi(.|S_t), from S_t (paper) or from the state after the main step
+            # with t = 0 (reference).  [choice] They are normalised with the statistics S_{t+1} is normalised
+            # with, as in the reference, so every term of the TD-Ex average sees one normalisation; they
+            # never update the statistics.
             noise = jax.random.normal(key_extra, (n_envs, n_max, env.action_size))
-            successors = batch_branch(env_state, mean[:, None] + std[:, None] * noise)
-            # Branch successors see the current statistics and never update them.
+            origin = env.branch_origin(env_state, nxt, hp.td_ex_branch == cfg.REFERENCE_BRANCH)
+            successors = batch_branch(origin, mean[:, None] + std[:, None] * noise)
             extra = (successors.reward, 1.0 - successors.done, normalizer.normalize(successors.obs))
         else:
             empty = jnp.zeros((n_envs, 0), jnp.float32)
             extra = (empty, empty, jnp.zeros((n_envs, 0, env.observation_size), jnp.float32))
-        nxt = batch_env_step(env_state, action)
-        normalizer = normalizer.update(nxt.obs)
-        next_obs = normalizer.normalize(nxt.obs)
         episodes = episodes.update(nxt.raw_reward, nxt.reward, nxt.done, env_state.t, hp.gamma)
         stored = (obs, action, log_prob, nxt.reward, 1.0 - nxt.done, env_state.t) + extra
         return (nxt, next_obs, normalizer, episodes, key), stored
@@ -158,7 +162,7 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
         if h_max:
             horizon_value = jnp.where(hp.algorithm == cfg.PPO_FHTD, targets.select_head(heads, hp.horizon), value)
         # TD-Ex and FHTD use the undiscounted delta for the actor; the rest delta(gamma_critic).
-        undiscounted = losses.is_algorithm(hp, cfg.PPO_TD_EX, cfg.PPO_FHTD)
+        undiscounted = losses.is_algorithm(hp, *cfg.UNDISCOUNTED_ADVANTAGE_ALGORITHMS)
         adv_gamma = jnp.where(undiscounted, 1.0, hp.gamma_critic)
         delta = targets.td_errors(reward, mask, horizon_value[:-1], horizon_value[1:], adv_gamma)
         advantage = targets.normalize_advantages(targets.gae(delta, mask, adv_gamma, hp.gae_lambda))

@@ -1,5 +1,6 @@
 """Issue 4: a tiny sweep end to end, the search -> final hand-off, resume, sharding, refusing to overwrite."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -228,8 +229,10 @@ def test_learning_rate_choice_ignores_diverged_runs():
 
 def test_every_paper_experiment_is_defined_and_valid():
     names = E.available_experiments()
+    assert set(E.paper_experiments()) == set(names) - {"td-ex-1-reference", "td-ex-0.99-reference", "actor-weightings"}
     assert set(names) == {"ppo-gamma", "td-vs-mc", "ppo-td-gamma", "td-ex-0.99", "td-ex-0.995", "td-ex-1",
-                          "fhtd-p1", "fhtd-p2", "aux", "aux-episode-length"}  # fmt: skip
+                          "fhtd-p1", "fhtd-p2", "aux", "aux-episode-length",  # the paper's figures
+                          "td-ex-1-reference", "td-ex-0.99-reference", "actor-weightings"}  # and the reference's  # fmt: skip
     for name in names:
         experiment = E.load_experiment(name)
         for scale in E.SCALES:
@@ -341,3 +344,31 @@ def test_a_warp_sweep_program_is_sized_for_its_runs_on_one_device_only():
     assert sweep.program_static(jax_static, 12, 4) is jax_static
     with pytest.raises(ValueError, match="warp' sweeps run on one device .* this process sees 4"):
         sweep.program_static(static, 12, 4)
+
+
+def test_the_fast_scale_is_the_paper_protocol_with_16_envs_per_run():
+    fast, paper = E.SCALES["fast"], E.SCALES["paper"]
+    assert fast == dataclasses.replace(E.with_options(paper, envs_per_run=16), checkpoint_every=fast.checkpoint_every)
+    static = sweep.static_for(E.load_experiment("ppo-gamma"), fast, "halfcheetah")
+    assert (static.num_envs, static.rollout_length, static.batch_size, static.num_iterations) == (16, 128, 2048, 977)
+    assert (fast.seeds, fast.search_seeds, fast.lr_grid) == (30, 3, E.PAPER_LR_GRID)
+    assert "16 envs per run" in E.NOT_PAPER_PROTOCOL["fast"] and "paper" not in E.NOT_PAPER_PROTOCOL
+
+
+def test_tasks_restrict_the_experiments_and_a_sweep_resumes_only_with_the_same_tasks(tmp_path):
+    both = sweep.experiments_named("ppo-gamma,aux")
+    kept = sweep.on_tasks(both, ("ant",), "paper")
+    assert [(e.name, e.tasks_at("paper")) for e in kept] == [("ppo-gamma", ("ant",)), ("aux", ("ant",))]
+    assert [e.name for e in sweep.on_tasks(both, ("hopper",), "paper")] == ["ppo-gamma"]  # aux has no hopper
+    with pytest.raises(ValueError, match="unknown task 'cheetah'"):
+        sweep.on_tasks(both, ("cheetah",), "paper")
+    with pytest.raises(ValueError, match="no experiment runs any of them at this scale"):
+        sweep.on_tasks(both, ("hopper",), "tiny")
+    out = tmp_path / "s"
+    first = sweep._identity(sweep.on_tasks(both, ("ant",), "paper"), "paper", E.SCALES["paper"])
+    assert first["tasks"] == ["ant"]
+    sweep._prepare(out, first, resume=False, force=False)
+    other = sweep._identity(sweep.on_tasks(both, ("ant", "halfcheetah"), "paper"), "paper", E.SCALES["paper"])
+    with pytest.raises(ValueError, match="differs in tasks"):
+        sweep._prepare(out, other, resume=True, force=False)
+    sweep._prepare(out, first, resume=True, force=False)

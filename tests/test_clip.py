@@ -1,0 +1,126 @@
+"""The action clip: the task sees `clip(a, low, high)`, the agent keeps the sample it drew (SPEC §2)."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import discount_jax as dj
+from discount_jax import bench, cli, networks, sweep
+from discount_jax import experiment as exp_mod
+from discount_jax.train import make_trainer
+
+
+def test_the_clip_is_the_default_in_every_entry_point():
+    assert dj.make_env("probe").clip_actions
+    assert dj.StaticConfig(task="probe", total_steps=16, rollout_length=16, num_minibatches=1).make_env().clip_actions
+    assert all(scale.clip_actions for scale in exp_mod.SCALES.values())
+    assert all(preset.clip_actions for preset in bench.PRESETS.values())
+    assert not dj.make_env("probe", clip_actions=False).clip_actions
+    static = dj.StaticConfig(task="probe", total_steps=16, rollout_length=16, num_minibatches=1, clip_actions=False)
+    assert not static.make_env().clip_actions
+    assert not exp_mod.with_options(exp_mod.SCALES["tiny"], clip_actions=False).clip_actions
+
+
+@pytest.mark.parametrize("command", ["train", "sweep", "bench"])
+def test_no_clip_actions_flag_opts_out_and_its_absence_clips(command):
+    cli._load_optional_commands()
+    parser = cli.build_parser()
+    required = {"train": ["--task", "probe"], "sweep": ["ppo-gamma"], "bench": []}[command]
+    base = [command, *required, "--out", "x"]
+    assert parser.parse_args(base).clip_actions is True
+    assert parser.parse_args([*base, "--no-clip-actions"]).clip_actions is False
+
+
+def test_a_bad_clip_value_is_refused_with_the_value():
+    with pytest.raises(ValueError, match="clip_actions must be True .* got 'yes'"):
+        dj.make_env("probe", clip_actions="yes")
+    with pytest.raises(ValueError, match="clip_actions must be True"):
+        dj.StaticConfig(task="probe", total_steps=16, rollout_length=16, num_minibatches=1, clip_actions=1)
+
+
+def test_the_clip_uses_the_task_control_range():
+    env = dj.make_env("probe", action_size=3)
+    clipped = env.clip(jnp.array([-3.0, 0.25, 7.0]))
+    np.testing.assert_array_equal(np.asarray(clipped), [-1.0, 0.25, 1.0])
+    raw = dj.make_env("probe", action_size=3, clip_actions=False).clip(jnp.array([-3.0, 0.25, 7.0]))
+    np.testing.assert_array_equal(np.asarray(raw), [-3.0, 0.25, 7.0])
+
+
+def _step_pair(env, action, scale):
+    """Reset, then one step with `action * scale` (beyond the range) and one with its clip, in one program."""
+    low, high = env.task.action_low, env.task.action_high
+    beyond = jnp.asarray(action * scale, jnp.float32)
+    inside = jnp.clip(beyond, low, high)
+
+    def run(key):
+        state = env.reset(key)
+        return env.transition(state, beyond), env.transition(state, inside)
+
+    return jax.jit(run)(jax.random.PRNGKey(3)), beyond, inside
+
+
+@pytest.mark.parametrize("task", ["halfcheetah", "humanoid"])
+def test_an_action_beyond_the_range_steps_exactly_as_its_clipped_version(task):
+    env = dj.make_env(task, start_pool=0)
+    high = env.task.action_high
+    assert np.all(high > 0) and np.all(env.task.action_low == -high)  # Brax's ranges are symmetric
+    signs = np.where(np.arange(env.action_size) % 2 == 0, 1.0, -1.0)
+    (beyond, inside), raw_action, clipped = _step_pair(env, signs * high, 3.0)
+    assert not np.allclose(np.asarray(raw_action), np.asarray(clipped))  # the action really is out of range
+    for a, b in zip(jax.tree.leaves(beyond), jax.tree.leaves(inside)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_without_the_clip_the_task_charges_control_cost_on_the_raw_action():
+    env = dj.make_env("halfcheetah", start_pool=0, clip_actions=False)
+    (beyond, inside), raw_action, clipped = _step_pair(env, np.ones(env.action_size), 3.0)
+    # Brax's halfcheetah: reward = forward_reward - 0.1 * sum(a^2); MuJoCo clamps ctrl, so the motion is the same.
+    np.testing.assert_allclose(np.asarray(beyond.obs), np.asarray(inside.obs), rtol=0, atol=0)
+    extra_cost = 0.1 * float(jnp.sum(raw_action**2) - jnp.sum(clipped**2))
+    np.testing.assert_allclose(float(inside.raw_reward - beyond.raw_reward), extra_cost, rtol=1e-5)
+
+
+def test_the_stored_action_and_log_probability_are_of_the_unclipped_sample():
+    static = dj.StaticConfig(task="probe", total_steps=64, rollout_length=64, num_minibatches=1, epochs=1)
+    trainer = make_trainer(static)
+    hp = dj.hparams("ppo")
+    state = jax.jit(trainer.init)(hp, jax.random.PRNGKey(0))
+    rolled, batch, _ = jax.jit(trainer.rollout)(state, hp)
+    assert np.any(np.abs(np.asarray(batch.action)) > 1.0)  # std = softplus(0) = 0.69: some samples leave [-1, 1]
+    actor = networks.Actor(static.make_env().action_size, static.hidden_sizes)
+    mean, std, _, _ = actor.apply(rolled.actor_params, batch.obs)
+    expected = networks.gaussian_log_prob(batch.action, mean, std)
+    np.testing.assert_allclose(np.asarray(batch.log_prob), np.asarray(expected), rtol=1e-6, atol=1e-6)
+
+
+def _marker(tmp_path, clip_actions):
+    """A sweep directory as a sweep with the given clip (None: from before the option existed) leaves it."""
+    experiment = exp_mod.load_experiment("ppo-gamma")
+    scale = exp_mod.SCALES["tiny"] if clip_actions is None else exp_mod.with_options(
+        exp_mod.SCALES["tiny"], clip_actions=clip_actions)  # fmt: skip
+    identity = sweep._identity([experiment], "tiny", scale)
+    if clip_actions is None:
+        del identity["scale_values"]["clip_actions"]
+    out = tmp_path / "sweep"
+    out.mkdir()
+    (out / "sweep.json").write_text(json.dumps(identity))
+    return experiment, out
+
+
+@pytest.mark.parametrize("before, now, hint", [(None, True, "did not clip"), (False, True, "did not clip"),
+                                               (True, False, "clipped")])  # fmt: skip
+def test_a_sweep_refuses_to_resume_across_a_change_of_the_clip(tmp_path, before, now, hint):
+    experiment, out = _marker(tmp_path, before)
+    identity = sweep._identity([experiment], "tiny", exp_mod.with_options(exp_mod.SCALES["tiny"], clip_actions=now))
+    with pytest.raises(ValueError, match=f"differs in clip_actions.*its runs {hint} actions.*different runs"):
+        sweep._prepare(out, identity, resume=True, force=False)
+
+
+def test_a_sweep_resumes_under_the_same_clip(tmp_path):
+    experiment, out = _marker(tmp_path, False)
+    identity = sweep._identity([experiment], "tiny", exp_mod.with_options(exp_mod.SCALES["tiny"], clip_actions=False))
+    sweep._prepare(out, identity, resume=True, force=False)  # no error
+    assert json.loads((out / "sweep.json").read_text())["scale_values"]["clip_actions"] is False
