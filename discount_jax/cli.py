@@ -1,4 +1,4 @@
-"""The `discount-jax` command: train, sweep, plot, mrp, bench."""
+"""The `discount-jax` command: train, sweep, plot, mrp, report, bench."""
 
 from __future__ import annotations
 
@@ -171,7 +171,30 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"train": (_add_train, _train), "mrp": (_add_mrp, _mrp), "plot": (_add_plot, _plot)}
+def _add_report(sub) -> None:
+    p = sub.add_parser("report", help="check the paper's claims against sweep results: REPORT.md and its figures")
+    p.add_argument("dirs", nargs="+", type=Path, metavar="RESULTS_DIR",
+                   help="sweep results: every results.csv with a config.json beside it, at any depth")  # fmt: skip
+    p.add_argument("--out", type=Path, default=None, help="report directory (default: the first RESULTS_DIR/report)")
+    p.add_argument("--mrp", type=Path, default=None, metavar="MRP_DIR",
+                   help="`discount-jax mrp`'s output for claim 8 (default: any mrp.csv under RESULTS_DIR)")  # fmt: skip
+    p.add_argument("--force", action="store_true", help="replace an existing report in --out")
+    p.add_argument("--bootstrap-reps", type=int, default=10_000, help="bootstrap replicates per interval")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap")
+    p.add_argument("--no-figures", action="store_true")
+
+
+def _report(args: argparse.Namespace) -> int:
+    from discount_jax import report
+
+    path = report.make_report(args.dirs, args.out, mrp_dir=args.mrp, force=args.force, reps=args.bootstrap_reps,
+                              seed=args.seed, figures=not args.no_figures)  # fmt: skip
+    print(f"wrote {path}")
+    return 0
+
+
+COMMANDS = {"train": (_add_train, _train), "mrp": (_add_mrp, _mrp), "plot": (_add_plot, _plot),
+            "report": (_add_report, _report)}
 
 
 def register(name: str, add, handler) -> None:
