@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # One device call of the reproduction: `discount-jax sweep EXPS --scale fast --tasks TASKS` on MuJoCo Warp,
-# stopped before the call's limit, the sweep directory (checkpoints included) packed into $OUT/repro.tar.xz.
-# A stage cut short continues in the next call: carry the last call's tar as .repro/repro.tar.xz (ignored by
-# git) and the sweep resumes from it. Needs warp installed on this warm machine (benchmarks/warp_wheel.sh).
+# stopped before the call's limit, the sweep directory without its checkpoints packed into $OUT/repro.tar.xz
+# (the finished stages, results, chosen learning rates; the checkpoints of 150 runs' env states are too large to
+# bring back). A stage cut short continues in the next call on the same warm machine, which keeps /tmp/repro
+# (it stays warm 30 s after a call); a fresh machine starts the unfinished stage again. With
+# .repro/repro.tar.xz carried (ignored by git), its finished stages are reused. Needs warp installed on this
+# machine (benchmarks/warp_wheel.sh).
 #   REPRO_EXPS="ppo-gamma,ppo-td-gamma" REPRO_TASKS=halfcheetah REPRO_DEADLINE=480 bash benchmarks/device_reproduce.sh
 set -uo pipefail
 source benchmarks/device_env.sh
@@ -21,5 +24,5 @@ timeout --signal=TERM "${REPRO_DEADLINE:-480}" python3 -m discount_jax sweep "$e
   --tasks "$tasks" --mjx-impl warp --out "$out" --no-progress $resume 2>&1 | tee -a "$OUT/repro-full.log" \
   | grep --line-buffered -v -i "warn" | tee -a "$OUT/repro.log"
 echo "sweep exit: ${PIPESTATUS[0]}" | tee -a "$OUT/repro.log"
-(cd "$out" && tar -cf - . | xz -6 -T0 > "$OUT/repro.tar.xz")
+(cd "$out" && tar --exclude=./checkpoints -cf - . | xz -6 -T0 > "$OUT/repro.tar.xz")
 ls -la "$OUT"

@@ -1,4 +1,4 @@
-"""The `discount-jax` command: train, sweep, plot, mrp, report, bench."""
+"""The `discount-jax` command: train, sweep, plot, mrp, report, compact, bench."""
 
 from __future__ import annotations
 
@@ -193,8 +193,24 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_compact(sub) -> None:
+    p = sub.add_parser("compact", help="results small enough to commit: each run's table at <= N iterations, gzipped")
+    p.add_argument("source", type=Path, help="sweep results (every results table with a config.json beside it)")
+    p.add_argument("dest", type=Path)
+    p.add_argument("--points", type=int, default=100, help="iterations kept per run, the last always (default 100)")
+    p.add_argument("--force", action="store_true", help="write into an existing non-empty DEST")
+
+
+def _compact(args: argparse.Namespace) -> int:
+    from discount_jax import results
+
+    for path in results.compact_results(args.source, args.dest, points=args.points, force=args.force):
+        print(f"wrote {path}")
+    return 0
+
+
 COMMANDS = {"train": (_add_train, _train), "mrp": (_add_mrp, _mrp), "plot": (_add_plot, _plot),
-            "report": (_add_report, _report)}
+            "report": (_add_report, _report), "compact": (_add_compact, _compact)}
 
 
 def register(name: str, add, handler) -> None:

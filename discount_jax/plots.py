@@ -27,6 +27,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, MaxNLocator
 
+from discount_jax import results
+
 __all__ = [
     "METRIC_NAMES",
     "learning_curves",
@@ -408,26 +410,12 @@ def plot_experiment(
 
 
 def read_results(results_dir: str | os.PathLike) -> tuple[pd.DataFrame, dict]:
-    """The results table and ``config.json`` of a results directory.
-
-    Reads ``results.parquet`` if present (falling back to ``results.csv`` when
-    no parquet engine is installed), else ``results.csv``.
-    """
+    """The results table (``results.RESULT_TABLES``, the first present) and ``config.json`` of a results directory."""
     results_dir = Path(results_dir)
     config_path = results_dir / "config.json"
     if not config_path.is_file():
         raise FileNotFoundError(f"no config.json in {results_dir}")
-    config = json.loads(config_path.read_text())
-    parquet, csv = results_dir / "results.parquet", results_dir / "results.csv"
-    if parquet.is_file():
-        try:
-            return pd.read_parquet(parquet), config
-        except ImportError:
-            if not csv.is_file():
-                raise
-    if csv.is_file():
-        return pd.read_csv(csv), config
-    raise FileNotFoundError(f"no results.parquet or results.csv in {results_dir}")
+    return results.read_result_table(results_dir), json.loads(config_path.read_text())
 
 
 def _experiment_name(config: dict) -> str:

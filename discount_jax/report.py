@@ -106,15 +106,13 @@ class Source:
     skipped: str | None = None
 
 
-def find_result_dirs(root: Path, exclude: Path | None = None) -> list[Path]:
-    """Directories under `root` (itself included) holding `results.csv` (or `.parquet`) and `config.json`."""
+def find_result_dirs(root: Path) -> list[Path]:
+    """Directories under `root` (itself included) holding a results table (`results.RESULT_TABLES`) and `config.json`."""
     root = Path(root)
     if not root.is_dir():
         raise ValueError(f"results directory {root} does not exist or is not a directory")
-    found = {p.parent for pattern in ("results.csv", "results.parquet") for p in root.rglob(pattern)}
+    found = {p.parent for pattern in results.RESULT_TABLES for p in root.rglob(pattern)}
     dirs = [d for d in found if (d / "config.json").is_file()]
-    if exclude is not None:
-        dirs = [d for d in dirs if not d.resolve().is_relative_to(Path(exclude).resolve())]
     return sorted(dirs)
 
 
@@ -128,13 +126,9 @@ KEPT_COLUMNS = {*TABLE_COLUMNS, *IDENTITY, "config", "flip", "iteration", "diver
 
 
 def read_table(path: Path, metric: Any) -> pd.DataFrame:
-    """The kept columns of a directory's results table (`results.parquet` if present, else `results.csv`)."""
+    """The kept columns of a directory's results table (`results.read_result_table`)."""
     wanted = KEPT_COLUMNS | ({metric} if isinstance(metric, str) else set())
-    parquet = path / "results.parquet"
-    if parquet.is_file():
-        table = pd.read_parquet(parquet)
-        return table[[c for c in table.columns if c in wanted]]
-    return pd.read_csv(path / "results.csv", usecols=lambda c: c in wanted)
+    return results.read_result_table(path, lambda c: c in wanted)
 
 
 def load_source(path: Path, root: Path) -> Source:
@@ -1072,9 +1066,9 @@ def _mrp_scale(mrp: pd.DataFrame | None) -> tuple[str, ...]:
     return (f"{int(mrp['trials'].min()):,} trials per point (paper {PAPER_MRP_TRIALS:,})",)
 
 
-def build_report(roots: Sequence[Path], *, mrp_dir: Path | None = None, reps: int = DEFAULT_REPS, seed: int = 0,
-                 exclude: Path | None = None) -> Report:  # fmt: skip
-    """Reads every results directory under `roots` (skipping `exclude`) and checks every claim.
+def build_report(roots: Sequence[Path], *, mrp_dir: Path | None = None, reps: int = DEFAULT_REPS,
+                 seed: int = 0) -> Report:  # fmt: skip
+    """Reads every results directory under `roots` and checks every claim.
 
     Raises ValueError when there is nothing to report on: no results directory
     and no MRP results.
@@ -1084,7 +1078,7 @@ def build_report(roots: Sequence[Path], *, mrp_dir: Path | None = None, reps: in
     roots = tuple(Path(r) for r in roots)
     sources, skipped, tables = [], [], []
     for root in roots:
-        for path in find_result_dirs(root, exclude):
+        for path in find_result_dirs(root):
             source = load_source(path, root)
             if source.skipped:
                 skipped.append(f"{source.name}: {source.skipped}")
@@ -1133,7 +1127,7 @@ def make_report(roots: Sequence[Path], out: Path | None = None, *, mrp_dir: Path
         if not Path(root).is_dir():
             raise ValueError(f"results directory {root} does not exist or is not a directory")
     results.prepare_out_dir(out, force=force)
-    report = build_report(roots, mrp_dir=mrp_dir, reps=reps, seed=seed, exclude=out)
+    report = build_report(roots, mrp_dir=mrp_dir, reps=reps, seed=seed)
     return write_report(report, out, figures=figures)
 
 

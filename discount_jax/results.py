@@ -71,9 +71,13 @@ def atomic_write_json(path: Path, payload: dict[str, Any]) -> None:
 
 
 def atomic_write_table(path: Path, table: pd.DataFrame) -> None:
-    """CSV for `.csv`, Parquet for `.parquet` (needs pyarrow)."""
+    """CSV for `.csv`, gzipped CSV for `.csv.gz` (written reproducibly: no time stamp), Parquet for `.parquet`."""
     path = Path(path)
-    if path.suffix == ".parquet":
+    if path.name.endswith(".csv.gz"):
+        import gzip
+
+        atomic_write_bytes(path, gzip.compress(table.to_csv(index=False).encode(), compresslevel=9, mtime=0))
+    elif path.suffix == ".parquet":
         import io
 
         buffer = io.BytesIO()
@@ -82,7 +86,7 @@ def atomic_write_table(path: Path, table: pd.DataFrame) -> None:
     elif path.suffix == ".csv":
         atomic_write_bytes(path, table.to_csv(index=False).encode())
     else:
-        raise ValueError(f"unknown table format {path.suffix!r} for {path}; allowed: .csv, .parquet")
+        raise ValueError(f"unknown table format {path.suffix!r} for {path}; allowed: .csv, .csv.gz, .parquet")
 
 
 def prepare_out_dir(out: Path, *, force: bool = False, resume: bool = False) -> Path:
@@ -96,3 +100,63 @@ def prepare_out_dir(out: Path, *, force: bool = False, resume: bool = False) -> 
         )
     out.mkdir(parents=True, exist_ok=True)
     return out
+
+
+RESULT_TABLES = ("results.parquet", "results.csv", "results.csv.gz")  # a results directory's table, first found
+
+
+def result_table_path(directory: Path) -> Path | None:
+    """The results table of a directory (`RESULT_TABLES`, in that order), or None."""
+    for name in RESULT_TABLES:
+        if (Path(directory) / name).is_file():
+            return Path(directory) / name
+    return None
+
+
+def read_result_table(directory: Path, columns: Any = None) -> pd.DataFrame:
+    """A directory's results table; `columns` as pandas' `usecols` (a callable or list) for the CSV forms."""
+    path = result_table_path(directory)
+    if path is None:
+        raise FileNotFoundError(f"{directory} holds no results table ({', '.join(RESULT_TABLES)})")
+    if path.suffix == ".parquet":
+        table = pd.read_parquet(path)
+        keep = [c for c in table.columns if columns is None or (columns(c) if callable(columns) else c in columns)]
+        return table[keep]
+    return pd.read_csv(path, usecols=columns)
+
+
+def thin_iterations(table: pd.DataFrame, points: int) -> pd.DataFrame:
+    """Each run's rows at `points` iterations at most, spread evenly, its last iteration always kept.
+
+    Keeps the values of the rows it keeps: the final measures a report reads are the last iteration's.
+    """
+    if isinstance(points, bool) or not isinstance(points, int) or points < 2:
+        raise ValueError(f"points must be an integer >= 2, got {points!r}")
+    last = int(table["iteration"].max())
+    kept = np.unique(np.rint(np.linspace(1, last, min(points, last))).astype(int))
+    return table[table["iteration"].isin(kept)].reset_index(drop=True)
+
+
+def compact_results(source: Path, dest: Path, *, points: int = 100, force: bool = False) -> list[Path]:
+    """Every results directory under `source` (a table with `config.json` beside it) copied under `dest`.
+
+    Each keeps its relative path, `config.json` and `chosen_lr.csv`, and its table as `results.csv.gz`
+    thinned to `points` iterations per run (`thin_iterations`); an MRP directory (`mrp.csv`) is copied
+    whole.  What a report needs, small enough to commit; checkpoints and figures are left out.
+    """
+    source, dest = Path(source), Path(dest)
+    dirs = sorted({p.parent for name in (*RESULT_TABLES, "mrp.csv") for p in source.rglob(name)
+                   if (p.parent / "config.json").is_file()})  # fmt: skip
+    if not dirs:
+        raise ValueError(f"no results under {source}: expected a results table or mrp.csv with a config.json beside it")
+    prepare_out_dir(dest, force=force)
+    written = []
+    for directory in dirs:
+        target = dest / directory.relative_to(source)
+        for name in ("config.json", "chosen_lr.csv", "mrp.csv"):
+            if (directory / name).is_file():
+                atomic_write_bytes(target / name, (directory / name).read_bytes())
+        if result_table_path(directory) is not None:
+            atomic_write_table(target / "results.csv.gz", thin_iterations(read_result_table(directory), points))
+        written.append(target)
+    return written

@@ -452,3 +452,24 @@ def test_an_mrp_directory_without_mrp_csv_is_named(tmp_path):
 def test_bad_bootstrap_replicates_are_refused(tmp_path):
     with pytest.raises(ValueError, match="reps"):
         report.build_report([tmp_path], reps=5)
+
+
+def test_a_report_from_compacted_results_is_the_report_from_the_originals(tmp_path, capsys):
+    root = paper_like(tmp_path / "results")
+    assert cli.main(["compact", str(root), str(tmp_path / "small"), "--points", "2"]) == 0
+    small = tmp_path / "small"
+    assert (small / "aux" / "results.csv.gz").is_file() and (small / "mrp" / "mrp.csv").is_file()
+    assert not (small / "aux" / "results.csv").exists()
+    thinned = pd.read_csv(small / "ppo-gamma" / "results.csv.gz")
+    original = pd.read_csv(root / "ppo-gamma" / "results.csv")
+    assert sorted(set(thinned.iteration)) == [1, int(original.iteration.max())]  # the last iteration is kept
+    last = original[original.iteration == original.iteration.max()].reset_index(drop=True)
+    pd.testing.assert_frame_equal(thinned[thinned.iteration == thinned.iteration.max()].reset_index(drop=True), last)
+    a = report.build_report([root], reps=REPS)
+    b = report.build_report([small], reps=REPS)
+    assert [c.verdict for c in a.claims] == [c.verdict for c in b.claims]
+    assert [[u.verdict for p in c.parts for u in p.units] for c in a.claims] == [
+        [u.verdict for p in c.parts for u in p.units] for c in b.claims]  # fmt: skip
+    capsys.readouterr()
+    assert cli.main(["compact", str(root), str(small)]) == 2  # never over earlier results without --force
+    assert "--force" in capsys.readouterr().err
