@@ -90,7 +90,7 @@ class Preset:
     transition: bool = False  # (a''): also time `Env.transition`, our env step without its auto-reset
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp in our programs and the raw limit (envs.make_env), opt-in
     start_pool: int | None = None  # our env draws each env's next P starts ahead; None: the default (envs.make_env)
-    clip_actions: bool = True  # our env clips actions to the control range (envs.make_env); False opts out
+    clip_actions: bool = True  # our env clips actions to the task's action range (envs.make_env); False opts out
 
 
 PRESETS = {
@@ -594,7 +594,7 @@ def _pool_note(start_pool: Any) -> str:
 
 def _clip_note(clip_actions: Any) -> str:
     if clip_actions:
-        return " Our env clips each action to the task's control range before its step (the default)."
+        return " Our env clips each action to the task's action range before its step (the default)."
     return " Our env passes the raw sampled action to the task (`--no-clip-actions`)."
 
 

@@ -87,7 +87,7 @@ def add_start_pool(parser: argparse.ArgumentParser) -> None:
 def add_clip_actions(parser: argparse.ArgumentParser) -> None:
     """`--no-clip-actions` (train, sweep and bench): pass the raw sampled action to the task."""
     parser.add_argument("--no-clip-actions", dest="clip_actions", action="store_false",
-                        help="opt out of clipping each action to the task's control range before its step (the "
+                        help="opt out of clipping each action to the task's action range before its step (the "
                              "reference's choice, the default); the task then charges control cost on the raw sample")  # fmt: skip
 
 

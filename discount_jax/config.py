@@ -65,7 +65,7 @@ class StaticConfig:
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env, mjx_warp.py)
     warp_runs: int = 1  # on warp: the runs the program vmaps over (sizes its shared contact buffer)
     start_pool: int | None = None  # each env's next P starts held (same values); None: 8 on MuJoCo (envs.make_env)
-    clip_actions: bool = True  # [choice] actions clipped to the control range before the task's step (envs)
+    clip_actions: bool = True  # [choice] actions clipped to the task's action range before its step (envs)
 
     def __post_init__(self) -> None:
         if self.task not in envs.TASKS:

@@ -5,10 +5,12 @@ the backend, the time limit); everything that changes lives in an explicit
 `EnvState` pytree, so `reset`, `step` and `branch` are pure, jittable and
 vmappable.  One `step` applies, in order:
 
-1. the action clip  `a <- clip(a, low, high)` to the task's control range before the task
+1. the action clip  `a <- clip(a, low, high)` to the task's action range before the task
    sees it (the reference clips to the action space; `clip_actions=False` opts out): every
    Brax task computes its control cost from the action it is given, so an unclipped action
-   would pay for, and on a flipped task earn, noise with no physical effect;
+   would pay for, and on a flipped task earn, noise with no physical effect.  The range is
+   the one the task's controls correspond to (`brax_action_range`): MuJoCo's control range,
+   or [-1, 1] for the humanoids, which rescale [-1, 1] onto theirs;
 2. the task's own dynamics `(s, a) -> (s', r, natural_terminal)`;
 3. the reward flip   `r' = r` if `t <= t0` else `-r`, with `t` the step at
    which the action was taken and `t0` carried in the state (traced: a vmapped
@@ -80,11 +82,11 @@ class EnvState:
 
 
 class Task(Protocol):
-    """What a raw task provides: pure reset/step over its own state, and its control range."""
+    """What a raw task provides: pure reset/step over its own state, and the range of actions it accepts."""
 
     observation_size: int
     action_size: int
-    action_low: np.ndarray  # [action_size] lower end of the control range
+    action_low: np.ndarray  # [action_size] lower end of the action range (brax_action_range)
     action_high: np.ndarray  # [action_size] upper end
 
     def reset(self, key: jax.Array) -> Any: ...
@@ -154,6 +156,24 @@ def with_time_feature(task_obs: jax.Array, t: jax.Array) -> jax.Array:
     return jnp.concatenate([task_obs, feature[None]])
 
 
+# Brax's tasks that map an action in [-1, 1] linearly onto each actuator's control range (`step` rescales);
+# the others pass the action to MuJoCo as its control.
+RESCALED_TASKS = ("humanoid", "humanoidstandup")
+
+
+def brax_action_range(name: str, sys: Any, action_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The actions a Brax task accepts, `(low, high)` per dimension: what its controls' range corresponds to.
+
+    The tasks that rescale (`RESCALED_TASKS`) take [-1, 1]; the others take the actuators' control range
+    (MuJoCo's `ctrlrange`, [-1, 1] for halfcheetah, hopper, walker2d and ant).  Beyond it MuJoCo clamps the
+    control, so an action outside changes the task's control cost but not its motion.
+    """
+    if name in RESCALED_TASKS:
+        return np.full((action_size,), -1.0, np.float32), np.full((action_size,), 1.0, np.float32)
+    ctrl_range = np.asarray(sys.actuator_ctrlrange, np.float32).reshape(action_size, 2)
+    return ctrl_range[:, 0].copy(), ctrl_range[:, 1].copy()
+
+
 class BraxTask:
     """A Brax environment seen as a `Task` (any Brax backend).
 
@@ -184,9 +204,7 @@ class BraxTask:
         shape = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape
         self.observation_size = int(shape[-1])
         self.action_size = int(self.brax_env.action_size)
-        # MuJoCo's control range of each actuator (Brax's tasks limit every one of them).
-        ctrl_range = np.asarray(self.brax_env.sys.actuator_ctrlrange, np.float32).reshape(self.action_size, 2)
-        self.action_low, self.action_high = ctrl_range[:, 0].copy(), ctrl_range[:, 1].copy()
+        self.action_low, self.action_high = brax_action_range(name, self.brax_env.sys, self.action_size)
 
     def _linesearch(self):
         # Same values, fewer idle iterations under vmap (linesearch.py); takes effect while tracing.
@@ -275,7 +293,7 @@ class Env:
     time_limit: int = DEFAULT_TIME_LIMIT
     default_flip_t0: int = NO_FLIP
     start_pool: int = 0  # P > 0: each env holds its next P episode starts (`step`)
-    clip_actions: bool = True  # [choice] the reference's clip to the control range; False: the raw action
+    clip_actions: bool = True  # [choice] the reference's clip to the action range; False: the raw action
 
     @property
     def observation_size(self) -> int:
@@ -315,7 +333,7 @@ class Env:
             )
 
     def clip(self, action: jax.Array) -> jax.Array:
-        """The action the task sees: `clip(a, low, high)` to its control range (unchanged with `clip_actions=False`)."""
+        """The action the task sees: `clip(a, low, high)` to its action range (unchanged with `clip_actions=False`)."""
         if not self.clip_actions:
             return action
         return jnp.clip(action, jnp.asarray(self.task.action_low), jnp.asarray(self.task.action_high))
@@ -434,7 +452,7 @@ DEFAULT_START_POOL = 8
 
 def check_clip_actions(clip_actions: Any) -> None:
     if not isinstance(clip_actions, (bool, np.bool_)):
-        raise ValueError(f"clip_actions must be True (clip to the task's control range) or False, got {clip_actions!r}")
+        raise ValueError(f"clip_actions must be True (clip to the task's action range) or False, got {clip_actions!r}")
 
 
 def check_start_pool(start_pool: Any) -> None:
@@ -539,7 +557,7 @@ def make_env(
     P more starts held per env (`Env.step`).  None (the default) is
     `DEFAULT_START_POOL` (8) on the MuJoCo tasks and 0 (no pool) on the probe.
     `clip_actions=True` (the default, the reference's choice) clips each action to the
-    task's control range before the task's step; False passes the raw sample.
+    task's action range before the task's step; False passes the raw sample.
     """
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")

@@ -13,7 +13,7 @@ same for our trainer's policy.  For env `i` of `num_envs`, with `T = episode_len
 `normalize` is the train state's observation normaliser, read and never updated; `done` is the env's
 terminal (a natural termination or the time limit).  The reward is the original one also on a flipped
 task: the flip changes what the agent learns from, not what is reported.  The action goes to the env as
-it is: the env clips it to the control range itself (`Env.transition`), and the actor's mean is
+it is: the env clips it to the action range itself (`Env.transition`), and the actor's mean is
 tanh-bounded anyway.  Only the first episode counts, so the envs step with `Env.transition`, the step
 without its auto-reset: no reset is computed, and what an env does after its end is masked (a `where`,
 so not even a non-finite value there reaches the sums).  The first episode is the one `Env.step` gives.

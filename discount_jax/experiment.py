@@ -73,7 +73,7 @@ class Scale:
     mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
     mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env); one device only in a sweep
     start_pool: int | None = None  # each env's next P starts drawn ahead, same values; None: 8 on MuJoCo (envs)
-    clip_actions: bool = True  # [choice] actions clipped to the control range (envs.make_env); False opts out
+    clip_actions: bool = True  # [choice] actions clipped to the action range (envs.make_env); False opts out
 
     def static_options(self) -> dict[str, Any]:
         return dict(

@@ -458,7 +458,7 @@ def _prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
             why = ""
             if "clip_actions" in differences:
                 was = previous.get("scale_values", {}).get("clip_actions", ABSENT_MEANS["clip_actions"])
-                why = (f"; its runs {'clipped' if was else 'did not clip'} actions to the control range, so its "
+                why = (f"; its runs {'clipped' if was else 'did not clip'} actions to the action range, so its "
                        f"runs are different runs: resume {'without' if was else 'with'} --no-clip-actions, or "
                        "start anew in another directory")  # fmt: skip
             raise ValueError(f"{out} holds a different sweep ({previous['experiment']} at {previous['scale']}; "

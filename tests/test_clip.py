@@ -41,7 +41,7 @@ def test_a_bad_clip_value_is_refused_with_the_value():
         dj.StaticConfig(task="probe", total_steps=16, rollout_length=16, num_minibatches=1, clip_actions=1)
 
 
-def test_the_clip_uses_the_task_control_range():
+def test_the_clip_uses_the_task_action_range():
     env = dj.make_env("probe", action_size=3)
     clipped = env.clip(jnp.array([-3.0, 0.25, 7.0]))
     np.testing.assert_array_equal(np.asarray(clipped), [-1.0, 0.25, 1.0])
@@ -49,38 +49,47 @@ def test_the_clip_uses_the_task_control_range():
     np.testing.assert_array_equal(np.asarray(raw), [-3.0, 0.25, 7.0])
 
 
-def _step_pair(env, action, scale):
-    """Reset, then one step with `action * scale` (beyond the range) and one with its clip, in one program."""
-    low, high = env.task.action_low, env.task.action_high
+def _step_pair(envs_, action, scale):
+    """Reset, then one step with `action * scale` (beyond the range) and one with its clip, for each env, in one
+    program (one compile however many envs of the same task)."""
+    low, high = envs_[0].task.action_low, envs_[0].task.action_high
     beyond = jnp.asarray(action * scale, jnp.float32)
     inside = jnp.clip(beyond, low, high)
 
     def run(key):
-        state = env.reset(key)
-        return env.transition(state, beyond), env.transition(state, inside)
+        out = []
+        for env in envs_:
+            state = env.reset(key)
+            out.append((env.transition(state, beyond), env.transition(state, inside)))
+        return out
 
     return jax.jit(run)(jax.random.PRNGKey(3)), beyond, inside
 
 
 @pytest.mark.parametrize("task", ["halfcheetah", "humanoid"])
 def test_an_action_beyond_the_range_steps_exactly_as_its_clipped_version(task):
-    env = dj.make_env(task, start_pool=0)
-    high = env.task.action_high
-    assert np.all(high > 0) and np.all(env.task.action_low == -high)  # Brax's ranges are symmetric
-    signs = np.where(np.arange(env.action_size) % 2 == 0, 1.0, -1.0)
-    (beyond, inside), raw_action, clipped = _step_pair(env, signs * high, 3.0)
+    clipped_env, raw_env = dj.make_env(task, start_pool=0), dj.make_env(task, start_pool=0, clip_actions=False)
+    low, high = clipped_env.task.action_low, clipped_env.task.action_high
+    # Brax's actions are in [-1, 1] on every task: halfcheetah's controls are the actions; humanoid's step maps
+    # [-1, 1] onto its control range of +-0.4.
+    np.testing.assert_array_equal(low, -1.0)
+    np.testing.assert_array_equal(high, 1.0)
+    ctrl = np.asarray(clipped_env.task.brax_env.sys.actuator_ctrlrange)
+    np.testing.assert_allclose(ctrl, [[-0.4, 0.4]] * 17 if task == "humanoid" else [[-1.0, 1.0]] * 6)
+    signs = np.where(np.arange(clipped_env.action_size) % 2 == 0, 1.0, -1.0)
+    [(beyond, inside), (raw_beyond, raw_inside)], raw_action, clipped = _step_pair([clipped_env, raw_env],
+                                                                                   signs * high, 3.0)
     assert not np.allclose(np.asarray(raw_action), np.asarray(clipped))  # the action really is out of range
     for a, b in zip(jax.tree.leaves(beyond), jax.tree.leaves(inside)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-
-
-def test_without_the_clip_the_task_charges_control_cost_on_the_raw_action():
-    env = dj.make_env("halfcheetah", start_pool=0, clip_actions=False)
-    (beyond, inside), raw_action, clipped = _step_pair(env, np.ones(env.action_size), 3.0)
-    # Brax's halfcheetah: reward = forward_reward - 0.1 * sum(a^2); MuJoCo clamps ctrl, so the motion is the same.
-    np.testing.assert_allclose(np.asarray(beyond.obs), np.asarray(inside.obs), rtol=0, atol=0)
-    extra_cost = 0.1 * float(jnp.sum(raw_action**2) - jnp.sum(clipped**2))
-    np.testing.assert_allclose(float(inside.raw_reward - beyond.raw_reward), extra_cost, rtol=1e-5)
+    # Without the clip, MuJoCo still clamps the control (the same motion) but the task charges its control
+    # cost, `w * sum(u^2)`, on the control `u` the raw action gives: the reward differs by exactly that.
+    if task == "halfcheetah":  # humanoid's observation holds the actuator forces Brax computes from unclamped u
+        np.testing.assert_array_equal(np.asarray(raw_beyond.obs), np.asarray(raw_inside.obs))
+    scale = 0.4 if task == "humanoid" else 1.0  # humanoid: u = (a + 1) * 0.8 / 2 - 0.4 = 0.4 a
+    weight = raw_env.task.brax_env._ctrl_cost_weight  # the task's own weight (0.1 for both)
+    extra_cost = weight * scale**2 * float(jnp.sum(raw_action**2) - jnp.sum(clipped**2))
+    np.testing.assert_allclose(float(raw_inside.raw_reward - raw_beyond.raw_reward), extra_cost, rtol=1e-4)
 
 
 def test_the_stored_action_and_log_probability_are_of_the_unclipped_sample():
