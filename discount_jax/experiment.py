@@ -218,15 +218,16 @@ def get_scale(name: str) -> Scale:
 DISCOUNTED_GAMMAS = (0.9, 0.93, 0.95, 0.97, 0.99, 0.995)
 
 
-def discounted_configs(gammas: tuple[float, ...] = DISCOUNTED_GAMMAS) -> tuple[Config, ...]:
+def discounted_configs(gammas: tuple[float, ...] = DISCOUNTED_GAMMAS, flip_rule: str = "paper") -> tuple[Config, ...]:
     """Scenario 2 (objective discount gamma): PPO, DisPPO and AuxPPO for each gamma.
 
     `gamma_C = gamma` for all three; PPO weights the actor by 1, DisPPO and
-    AuxPPO by `gamma^t`; a flipped task flips at `t0 = flip_step(gamma)`.
+    AuxPPO by `gamma^t`; a flipped task flips at `t0 = flip_step(gamma)`, or
+    at the reference's step with `flip_rule="reference"`.
     """
     configs = []
     for g in gammas:
-        common = dict(gamma_critic=g, gamma=g, flip_gamma=g)
+        common = dict(gamma_critic=g, gamma=g, flip_gamma=g, flip_rule=flip_rule)
         configs.append(Config.of(f"PPO γ={g}", "ppo", **common))
         configs.append(Config.of(f"DisPPO γ={g}", "dis_ppo", gamma_actor=g, **common))
         configs.append(Config.of(f"AuxPPO γ={g}", "aux_ppo", gamma_actor=g, **common))

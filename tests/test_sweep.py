@@ -229,10 +229,12 @@ def test_learning_rate_choice_ignores_diverged_runs():
 
 def test_every_paper_experiment_is_defined_and_valid():
     names = E.available_experiments()
-    assert set(E.paper_experiments()) == set(names) - {"td-ex-1-reference", "td-ex-0.99-reference", "actor-weightings"}
+    assert set(E.paper_experiments()) == set(names) - {"td-ex-1-reference", "td-ex-0.99-reference", "actor-weightings",
+                                                       "aux-reference-flip"}  # fmt: skip
     assert set(names) == {"ppo-gamma", "td-vs-mc", "ppo-td-gamma", "td-ex-0.99", "td-ex-0.995", "td-ex-1",
                           "fhtd-p1", "fhtd-p2", "aux", "aux-episode-length",  # the paper's figures
-                          "td-ex-1-reference", "td-ex-0.99-reference", "actor-weightings"}  # and the reference's  # fmt: skip
+                          "td-ex-1-reference", "td-ex-0.99-reference", "actor-weightings",  # and the reference's
+                          "aux-reference-flip"}  # fmt: skip
     for name in names:
         experiment = E.load_experiment(name)
         for scale in E.SCALES:

@@ -137,6 +137,14 @@ def test_flip_rules(gamma, paper, reference):
         assert int(config.hparams(flip=False, lr_actor=3e-4, critic_lr_ratio=3.0).flip_t0) == envs.NO_FLIP
 
 
+def test_the_reference_flip_figure_flips_two_steps_before_the_paper():
+    paper, reference = exp_mod.load_experiment("aux"), exp_mod.load_experiment("aux-reference-flip")
+    assert [c.label for c in paper.configs] == [c.label for c in reference.configs] and reference.flips == (True,)
+    for a, b in zip(paper.configs, reference.configs):
+        t0 = [int(c.hparams(flip=True, lr_actor=3e-4, critic_lr_ratio=3.0).flip_t0) for c in (a, b)]
+        assert t0 == [envs.flip_step(a.flip_gamma), envs.flip_step(a.flip_gamma) - 2]
+
+
 def test_an_unknown_flip_rule_is_refused():
     with pytest.raises(ValueError, match="unknown flip_rule 'early'; allowed: paper, reference"):
         exp_mod.Config.of("c", "ppo", flip_gamma=0.99, flip_rule="early")
