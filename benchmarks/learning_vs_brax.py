@@ -94,6 +94,7 @@ class Plan:
     eval_steps: int
     entropy_cost: float
     backend: str = "mjx"
+    kl_threshold: float = 1.5 * 0.01  # ours: the KL gate (the paper's PPO; a large value turns it off)
 
     @property
     def chunks(self) -> int:
@@ -200,9 +201,10 @@ def configuration_notes(plan: Plan) -> dict[str, Any]:
                    "steps, first episode"},  # fmt: skip
         "brax": {**brax_options(plan, 0), "seed": "per run", "relies_on_defaults": BRAX_DEFAULTS},
         "ours": {"static": "StaticConfig(num_envs, rollout_length=steps_per_iteration / num_envs, num_minibatches, "
-                 "epochs=updates_per_batch)", "hparams": OURS_HPARAMS, "paper_choices": "clip epsilon 0.2, KL gate "
-                 "1.5 x 0.01, no entropy bonus, MC-return critic target, time feature, terminal at 1000, actions "
-                 "clipped to the control range, chunked line search and start pool (defaults)"},  # fmt: skip
+                 "epochs=updates_per_batch)", "hparams": {**OURS_HPARAMS, "kl_threshold": plan.kl_threshold},
+                 "paper_choices": "clip epsilon 0.2, KL gate (kl_threshold; the paper's PPO: 1.5 x 0.01), no entropy "
+                 "bonus, MC-return critic target, time feature, terminal at 1000, actions clipped to [-1, 1], "
+                 "chunked line search and start pool (defaults)"},  # fmt: skip
     }
 
 
@@ -303,7 +305,7 @@ def run_ours(plan: Plan, on_point: Callable[[dict], None], on_info: Callable[...
     static = ours_static(plan)
     trainer = make_trainer(static)
     evaluate = make_evaluator(static, num_envs=plan.eval_envs, episode_length=plan.eval_steps)
-    hp = cfg.as_arrays(cfg.hparams("ppo", **OURS_HPARAMS))
+    hp = cfg.as_arrays(cfg.hparams("ppo", **OURS_HPARAMS, kl_threshold=plan.kl_threshold))
     seed_keys = [jax.random.split(jax.random.PRNGKey(seed)) for seed in plan.seeds]  # (key_train, key_eval) each
     key_train = np.stack([np.asarray(k[0]) for k in seed_keys])
     key_eval = np.stack([np.asarray(k[1]) for k in seed_keys])
@@ -335,6 +337,7 @@ def run_ours(plan: Plan, on_point: Callable[[dict], None], on_info: Callable[...
     state = jax.block_until_ready(init_c(hp, key_train))
     train_s, eval_total_s, chunk_s, eval_s = 0.0, 0.0, [], []
     stopped, train_return = None, [None] * len(plan.seeds)
+    gate = {"actor_skip_fraction": [None] * len(plan.seeds), "approx_kl": [None] * len(plan.seeds)}
 
     def evaluation(index: int, steps: int) -> None:
         nonlocal eval_total_s
@@ -349,7 +352,8 @@ def run_ours(plan: Plan, on_point: Callable[[dict], None], on_info: Callable[...
                       "return_std": _finite(metrics["std_return"][i]),
                       "episode_length": _finite(metrics["mean_length"][i]), "wall_s": now - start,
                       "run_s": now - run_start, "train_s": train_s, "eval_s": eval_s[-1],
-                      "train_episode_return": train_return[i], "seeds_in_program": len(plan.seeds)})  # fmt: skip
+                      "train_episode_return": train_return[i], "seeds_in_program": len(plan.seeds),
+                      **{name: values[i] for name, values in gate.items()}})  # fmt: skip
 
     points = plan.eval_at
     if points[0] == 0:
@@ -365,6 +369,8 @@ def run_ours(plan: Plan, on_point: Callable[[dict], None], on_info: Callable[...
         chunk_s.append(time.perf_counter() - t)
         train_s += chunk_s[-1]
         train_return = [_finite(x) for x in last]
+        for name in gate:  # the chunk's mean per seed: how often the KL gate stopped the actor
+            gate[name] = [_finite(x) for x in jax.device_get(metrics[name]).mean(axis=1)]
         evaluation(index, steps)
     run_s = time.perf_counter() - run_start
     done_steps = plan.iterations_per_chunk * plan.shapes.steps_per_iteration * len(chunk_s)
@@ -479,6 +485,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--eval-envs", type=int, default=128)
     ap.add_argument("--eval-steps", type=int, default=1000)
     ap.add_argument("--entropy-cost", type=float, default=1e-2, help="Brax's entropy_cost (ours has none)")
+    ap.add_argument("--ours-kl-threshold", type=float, default=1.5 * 0.01,
+                    help="our KL gate (default the paper's PPO's 1.5 x 0.01; e.g. 1e9 turns it off)")
     ap.add_argument("--backend", default="mjx")
     ap.add_argument("--force", action="store_true", help="overwrite a task's earlier results in --out")
     return ap.parse_args(argv)
@@ -498,6 +506,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = tuple(range(args.seed_base, args.seed_base + args.seeds)) if args.seeds >= 1 else ()
     plans = [Plan(task=task.strip(), shapes=shapes, steps=int(args.steps), seeds=seeds, num_evals=args.num_evals,
                   eval_envs=args.eval_envs, eval_steps=args.eval_steps, entropy_cost=args.entropy_cost,
+                  kl_threshold=args.ours_kl_threshold,
                   backend=args.backend) for task in args.task.split(",")]  # fmt: skip
     for plan in plans:
         check_plan(plan, trainers)
