@@ -66,6 +66,25 @@ def split_kwargs(kwargs: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]
     return static, hp
 
 
+def resolve_run(
+    task: str, *, algorithm: str = "ppo", seeds: int | Sequence[int] = 1, total_steps: int = 2_000_896, **options: Any
+) -> tuple[cfg.StaticConfig, cfg.HParams, list[int]]:
+    """`run`'s static config, hyper-parameters and seeds, validated (ValueError naming the value): nothing compiles."""
+    static_kw, hp_kw = split_kwargs(options)
+    hp = cfg.hparams(algorithm, **hp_kw)
+    if algorithm == "ppo_fhtd":
+        static_kw.setdefault("h_max", int(hp.horizon) if int(hp.fhtd_param) == 1 else 1024)
+    if algorithm == "ppo_td_ex":
+        static_kw.setdefault("n_max", int(hp.n_extra))
+    static_kw.setdefault("flip", hp_kw.get("flip_t0") is not None)
+    seed_list = resolve_seeds(seeds)
+    if static_kw.get("mjx_impl") == "warp":
+        static_kw.setdefault("warp_runs", len(seed_list))  # one program steps every seed's envs at once
+    static = cfg.StaticConfig(task=task, total_steps=total_steps, **static_kw)
+    cfg.check_hparams(hp, static)
+    return static, hp, seed_list
+
+
 def run(
     task: str,
     *,
@@ -80,18 +99,7 @@ def run(
     `StaticConfig`) or hyper-parameters (`gamma_critic`, `horizon`, ... of
     `hparams`).  `h_max`/`n_max`/`flip` default to what the configuration needs.
     """
-    static_kw, hp_kw = split_kwargs(options)
-    hp = cfg.hparams(algorithm, **hp_kw)
-    if algorithm == "ppo_fhtd":
-        static_kw.setdefault("h_max", int(hp.horizon) if int(hp.fhtd_param) == 1 else 1024)
-    if algorithm == "ppo_td_ex":
-        static_kw.setdefault("n_max", int(hp.n_extra))
-    static_kw.setdefault("flip", hp_kw.get("flip_t0") is not None)
-    seed_list = resolve_seeds(seeds)
-    if static_kw.get("mjx_impl") == "warp":
-        static_kw.setdefault("warp_runs", len(seed_list))  # one program steps every seed's envs at once
-    static = cfg.StaticConfig(task=task, total_steps=total_steps, **static_kw)
-    cfg.check_hparams(hp, static)
+    static, hp, seed_list = resolve_run(task, algorithm=algorithm, seeds=seeds, total_steps=total_steps, **options)
     train = jax.jit(jax.vmap(make_train(static), in_axes=(None, 0)))
     start = time.perf_counter()
     _, metrics = train(cfg.as_arrays(hp), seed_keys(seed_list))

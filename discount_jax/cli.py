@@ -101,7 +101,6 @@ def _train(args: argparse.Namespace) -> int:
     flip_t0 = args.flip_t0
     if flip_t0 is None and args.flip:
         flip_t0 = envs.flip_step(gamma)
-    out = results.prepare_out_dir(args.out, force=args.force)
     options = dict(
         rollout_length=args.rollout_length, num_envs=args.num_envs, num_minibatches=args.num_minibatches,
         epochs=args.epochs, backend=args.backend, gamma_actor=args.gamma_actor, gamma_critic=gamma_critic,
@@ -118,8 +117,11 @@ def _train(args: argparse.Namespace) -> int:
     if args.start_pool is not None:
         options["start_pool"] = args.start_pool
     options["clip_actions"] = args.clip_actions
+    run = dict(algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)
+    api.resolve_run(args.task, **run)  # bad input is refused before --out is made
+    out = results.prepare_out_dir(args.out, force=args.force)
     start = time.perf_counter()
-    frame = api.run(args.task, algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)
+    frame = api.run(args.task, **run)
     results.atomic_write_table(out / f"results.{args.format}", frame)
     results.atomic_write_json(
         out / "config.json",

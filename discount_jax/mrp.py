@@ -395,7 +395,7 @@ def mrp_main(out_dir: str, trials: int, seed: int, force: bool) -> None:
             raise ValueError(f"out_dir {out_dir!r} exists and is not a directory")
         if os.listdir(out_dir) and not force:
             raise ValueError(
-                f"out_dir {out_dir!r} exists and is not empty; pass force=True to overwrite"
+                f"out_dir {out_dir!r} exists and is not empty; pass --force (force=True) to overwrite"
             )
     if int(trials) < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")

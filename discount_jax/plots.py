@@ -453,6 +453,6 @@ def plot_dir(results_dir: str | os.PathLike, *, force: bool = False) -> list[Pat
         raise ValueError(f"no 'final' or 'search' rows; stages present: {sorted(stages)}")
     for path, _, _ in targets:
         if path.exists() and not force:
-            raise FileExistsError(f"{path} exists; pass force=True to overwrite it")
+            raise FileExistsError(f"{path} exists; pass --force (force=True) to overwrite it")
     return [plot_experiment(df, metric, path, title=name, stage=stage)
             for path, stage, name in targets]

@@ -89,15 +89,18 @@ def atomic_write_table(path: Path, table: pd.DataFrame) -> None:
         raise ValueError(f"unknown table format {path.suffix!r} for {path}; allowed: .csv, .csv.gz, .parquet")
 
 
-def prepare_out_dir(out: Path, *, force: bool = False, resume: bool = False) -> Path:
-    """Creates `out`, refusing an existing non-empty directory unless `force` or `resume`."""
+def prepare_out_dir(out: Path, *, force: bool = False, resume: bool = False, resumable: bool = False) -> Path:
+    """Creates `out`, refusing an existing non-empty directory unless `force` or `resume`.
+
+    The refusal names the flags of the command that writes it: `--resume` only where the command has it
+    (`resumable`), `--force` always.
+    """
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"{out} exists and is not a directory")
     if out.exists() and any(out.iterdir()) and not (force or resume):
-        raise FileExistsError(
-            f"output directory {out} already holds results; pass --resume to continue it or --force to overwrite"
-        )
+        hint = "pass --resume to continue it or --force to start anew" if resumable else "pass --force to overwrite it"
+        raise FileExistsError(f"output directory {out} already holds results; {hint}")
     out.mkdir(parents=True, exist_ok=True)
     return out
 

@@ -449,9 +449,13 @@ def _write_experiment(out: Path, experiment, identity: dict, done: _Done, starte
 def _prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
     if resume and force:
         raise ValueError("choose one of resume (continue the sweep in the directory) and force (start it anew)")
-    results.prepare_out_dir(out, force=force, resume=resume)
     marker = out / "sweep.json"
-    if resume and marker.exists():
+    if resume and not marker.is_file():  # a typo in --out must not restart a long sweep from zero
+        what = "does not exist" if not out.exists() else "holds no sweep (no sweep.json)"
+        raise ValueError(f"--resume: {out} {what}, so there is nothing to resume; run without --resume to start "
+                         "a sweep there")  # fmt: skip
+    results.prepare_out_dir(out, force=force, resume=resume, resumable=True)
+    if resume:
         previous = json.loads(marker.read_text())
         differences = _differences(previous, json.loads(json.dumps(identity)))
         if differences:

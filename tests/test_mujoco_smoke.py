@@ -39,7 +39,7 @@ def test_every_variant_runs_on_halfcheetah_in_one_program():
     assert np.all(np.isfinite(state.obs)) and state.obs.shape == (7, 1, 18)
 
 
-def test_train_command_writes_table_and_configuration(tmp_path):
+def test_train_command_writes_table_and_configuration(tmp_path, capsys):
     out = tmp_path / "run"
     argv = ["train", "--task", "probe", "--algorithm", "dis_ppo", "--gamma-actor", "0.9", "--seeds", "2",
             "--total-steps", "512", "--rollout-length", "256", "--num-minibatches", "8", "--epochs", "2",
@@ -49,5 +49,9 @@ def test_train_command_writes_table_and_configuration(tmp_path):
     assert len(frame) == 4 and set(frame.seed) == {0, 1} and (frame.algorithm == "dis_ppo").all()
     config = json.loads((out / "config.json").read_text())
     assert config["static"]["rollout_length"] == 256 and config["versions"]["jax"] != "not installed"
-    assert cli.main(argv) == 2  # refuses to write over existing results
+    capsys.readouterr()
+    assert cli.main(argv) == 2  # refuses to write over existing results, naming the flag train has
+    error = capsys.readouterr().err
+    assert "pass --force to overwrite it" in error and "--resume" not in error
     assert cli.main(argv[:-2] + ["--out", str(tmp_path / "bad"), "--algorithm", "trpo"]) == 2
+    assert not (tmp_path / "bad").exists()  # refused before the output directory is made

@@ -374,3 +374,17 @@ def test_tasks_restrict_the_experiments_and_a_sweep_resumes_only_with_the_same_t
     with pytest.raises(ValueError, match="differs in tasks"):
         sweep._prepare(out, other, resume=True, force=False)
     sweep._prepare(out, first, resume=True, force=False)
+
+
+@pytest.mark.parametrize("make", ["missing", "empty", "other files"])
+def test_resume_refuses_a_directory_that_holds_no_sweep(tmp_path, make):
+    out = tmp_path / "typo"
+    if make != "missing":
+        out.mkdir()
+    if make == "other files":
+        (out / "notes.txt").write_text("mine\n")
+    identity = sweep._identity(sweep.experiments_named("ppo-gamma"), "tiny", E.SCALES["tiny"])
+    what = "does not exist" if make == "missing" else "holds no sweep"
+    with pytest.raises(ValueError, match=f"--resume: .*typo {what}.*nothing to resume"):
+        sweep._prepare(out, identity, resume=True, force=False)
+    assert out.exists() == (make != "missing") and not (out / "sweep.json").exists()
