@@ -256,11 +256,12 @@ def test_chunked_line_search_keeps_mjx_loop_where_the_cap_fits_in_one_chunk():
     assert has_while(9, 8) and has_while(4, 8, single_chunk_while=True)
 
 
-@pytest.mark.parametrize("task", ["halfcheetah", "ant"])
+@pytest.mark.parametrize("task", ["halfcheetah"])
 def test_chunked_line_search_gives_the_same_trajectories(task):
     # Same physics, bit for bit: 2 envs x 12 steps, MJX's own loop against the default: halfcheetah's cap
-    # of 50 in unrolled chunks of 8; ant's cap of 4 keeps MJX's loop (one unrolled chunk without a `while`
-    # instead moved ant's q by 8e-8 here, through XLA's fusion: this guards against that variant).
+    # of 50 in unrolled chunks of 8. Ant's cap of 4 keeps MJX's own loop, the same program (pinned on its
+    # jaxpr by the test above; one unrolled chunk without a `while` had moved ant's q by 8e-8 through XLA's
+    # fusion).
     plain, chunked = dj.make_env(task, mjx_linesearch_chunk=0), dj.make_env(task)
     assert (plain.task.linesearch_chunk, chunked.task.linesearch_chunk) == (0, linesearch.DEFAULT_CHUNK)
     actions = jax.random.uniform(jax.random.PRNGKey(1), (12, 2, plain.action_size), minval=-1.0, maxval=1.0)
