@@ -267,7 +267,7 @@ def replicate_for_pmap(x: Any, devices: list) -> Any:
 
     The sharding matters: with the stack on one device (`SingleDeviceSharding`) Brax's pmapped training
     epoch compiled twice, once for these inputs and again for its own outputs (`NamedSharding` over the
-    pmap axis "i"), and the second compile landed in the timed epoch (seen on this CPU, 2026-12-13).
+    pmap axis "i"), and the second compile landed in the timed epoch.
     """
     sharding = NamedSharding(Mesh(np.array(devices), ("i",)), PartitionSpec("i"))
     return jax.device_put(jax.tree.map(lambda a: jnp.stack([a] * len(devices)), x), sharding)
@@ -341,7 +341,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
     pool = futures.ThreadPoolExecutor(preset.compile_workers)
     builders: dict[str, TaskPrograms] = {}
     # (d) is what a sweep pays for its program, which it compiles by itself: the full program waits for the
-    # pool and compiles alone (beside 7 other compiles, humanoid's took 47 s on the H100, 2026-12-14).
+    # pool and compiles alone (beside other compiles its compile time says nothing about a sweep's).
     alone: list = []
 
     def produce() -> None:

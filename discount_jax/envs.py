@@ -443,10 +443,8 @@ def _keep(tree: Any, *unused: Any) -> Any:
     return tree
 
 
-# Each env's pool of episode starts on the MuJoCo tasks, unless told otherwise. On one H100 (2026-12-15,
-# benchmarks/pool_ab.py, 256 steps with their refills, R = 150 / 1050) a pool of 8 took our env step from
-# 2.13-2.37 / 2.44-2.69 ms to 1.94-1.96 / 2.28 ms for ant and 2.67-2.97 / 4.68 ms to 2.49 / 3.88 ms for
-# humanoid, hopper on warp 2.30-2.36 to 1.80 ms (R = 150); the same values. The probe's reset is a few flops.
+# Each env's pool of episode starts on the MuJoCo tasks, unless told otherwise: the same values, a faster
+# env step for ant, humanoid and hopper on warp (BENCHMARKS.md, "A start pool"). The probe's reset is a few flops.
 DEFAULT_START_POOL = 8
 
 
@@ -539,14 +537,13 @@ def make_env(
     options go in `task_kwargs`).  `flip_t0` is the default flip step (None:
     no flip; `flip_step(gamma)` gives the paper's); `reset` can override it
     with a traced per-run value.  `mjx_solver=(iterations, ls_iterations)`
-    caps MuJoCo's solver (opt-in: it changes the physics; `(4, 4)` kept
-    halfcheetah within its chaos baseline at 4.1x the speed on an H100,
-    2026-12-13, BENCHMARKS.md).  `mjx_linesearch_chunk=K` runs MJX's line
+    caps MuJoCo's solver (opt-in: it changes the physics; BENCHMARKS.md gives
+    its speed and fidelity).  `mjx_linesearch_chunk=K` runs MJX's line
     search in unrolled chunks of K that stop once every env in the batch is
     done: the same values (tested bit for bit), fewer idle iterations under
     vmap.  None (the default) is `linesearch.DEFAULT_CHUNK` on the MuJoCo
-    tasks on mjx (2.3x faster halfcheetah steps at 1050 envs on an H100,
-    2026-12-13); 0 is MJX's own 50-step loop.  `mjx_impl="warp"` runs the
+    tasks on mjx (BENCHMARKS.md, "MJX's line search in chunks"); 0 is MJX's
+    own 50-step loop.  `mjx_impl="warp"` runs the
     task on MuJoCo Warp (opt-in, needs `warp-lang`; `mjx_warp.py`), sized
     for `warp_worlds` worlds stepped at once (runs x envs per run x TD-Ex
     successors; a program that steps more is refused while tracing).  The

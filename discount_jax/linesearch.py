@@ -8,11 +8,10 @@ runs the same steps in chunks of `chunk` inside a `while_loop` that stops once e
 `c` is false: an env's value sees exactly the same sequence of `body` calls, so the results
 are identical (tested bit for bit); the batch pays for the slowest env's count rounded up to
 a chunk, plus one host read-back of the loop condition per chunk.  Each chunk's `scan` is unrolled:
-on an H100 (halfcheetah, 1050 envs, 2026-12-13) that took the step from 15.1 ms (chunks of 8,
-rolled) to 8.9 ms, against 20.8 ms for MJX's loop; the loop's carry copies were most of the cost.
-Where the cap fits in one chunk (ant and humanoid: 4) a large batch has nothing to skip: humanoid at
-1050 envs took 2.54 ms against 2.47 for MJX's loop (same H100, same day), the `while`'s read-back.
-So a cap that fits in one chunk keeps MJX's own loop (no `while`; `chunked_linesearch`).
+a rolled chunk's carry copies were most of its cost.  Where the cap fits in one chunk (ant and
+humanoid: 4) a large batch has nothing to skip and the `while`'s read-back only adds time, so such a
+cap keeps MJX's own loop (no `while`; `chunked_linesearch`).  Timings: BENCHMARKS.md, "MJX's line
+search in chunks".
 """
 
 from __future__ import annotations

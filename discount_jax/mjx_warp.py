@@ -1,9 +1,8 @@
 """Brax's MJX tasks on MuJoCo Warp (MJX's `impl="warp"`), opt-in: `make_env(task, mjx_impl="warp", warp_worlds=W)`.
 
-Why: on one H100 (2026-12-14, BENCHMARKS.md "MuJoCo Warp") warp's raw env step at batch 1050 took 2.39 ms for
-halfcheetah, 1.81 ms for hopper and 2.16 ms for walker2d, against 20.7, 12.7 and 15.7 ms for MJX's JAX
-implementation with its own line-search loop: the same MuJoCo physics in another float32 implementation (its
-1000-step fidelity is inside the chaos baseline for halfcheetah and walker2d). At Brax's one-iteration solver of
+Why: for halfcheetah, hopper and walker2d warp's raw env step is several times faster than MJX's JAX
+implementation on a GPU (BENCHMARKS.md, "MuJoCo Warp"): the same MuJoCo physics in another float32
+implementation (its 1000-step fidelity is inside the chaos baseline for halfcheetah and walker2d). At Brax's one-iteration solver of
 ant and humanoid the two stop at different unconverged solutions, and warp was slower for humanoid: there it is
 a change of physics, allowed but not a speed-up.
 
@@ -17,15 +16,15 @@ What differs from the JAX implementation, and is handled here:
   stay unbatched.  A per-env operation on the state must leave them alone (`per_world` / `with_shared`): each
   step's collision rebuilds them.
 
-Open (2026-12-15, BENCHMARKS.md "A start pool"): walker2d on warp at 150 worlds on an H100 had one env whose
-episodes ended on nearly every step (31 pool refills in 256 random-action steps, against 2 on this CPU with warp
-and 2 on the H100 with JAX); the cause is not known, so treat walker2d on warp on the GPU as suspect. One code
+Open (BENCHMARKS.md, "A start pool"): walker2d on warp on a GPU has had one env whose episodes ended on nearly
+every step, which warp on a CPU and JAX on the GPU do not show; the cause is not known, so treat walker2d on warp
+on the GPU as suspect. One code
 path only the GPU takes: there MJX runs warp's calls as CUDA graphs (`GraphMode.WARP`; `GraphMode.JAX` on a CPU)
 and warp's solver as a graph `while` node (`opt.graph_conditional`); `benchmarks/pool_ab.py --count --versus-jax
 --warp-option graph_conditional=0` is the diagnosis, not yet run on a GPU.
 
-Needs `warp-lang` (mujoco-mjx 3.17 pins 1.18.0). On a CPU warp compiles its kernels with `warp-clang` (30-40 ms
-per env step here, for tests only).
+Needs `warp-lang` (mujoco-mjx 3.17 pins 1.18.0). On a CPU warp compiles its kernels with `warp-clang` (slow:
+for tests only).
 """
 
 from __future__ import annotations

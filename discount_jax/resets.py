@@ -4,8 +4,8 @@
 state.  Written plainly — `where(done, reset(key), next)` — a batch computes a
 reset for every env at every step, because under `vmap` a `cond` on a batched
 predicate becomes a `select` that evaluates both sides.  A Brax MJX reset runs
-`mjx.forward` (solver included), which made our halfcheetah step 1.7x the raw
-one at 1050 runs on an H100 (2026-12-13, BENCHMARKS.md).
+`mjx.forward` (solver included), which made our halfcheetah step much slower
+than the raw one (BENCHMARKS.md).
 
 `masked_reset(reset)` returns `fresh(done, key, t0, current)`: `reset(key, t0)`
 where `done > 0.5`, `current` elsewhere.  Its batching rule
@@ -22,15 +22,8 @@ stay real branches:
   rounds of `n / 8` resets, once per episode.
 - the fresh states are scattered straight into `current` (the loop's carry),
   so nothing is built for the entries that did not end: no zero-filled batch
-  of states and no select of it afterwards.  (Profiled for ant at 150 runs on
-  an H200, 2026-12-13, BENCHMARKS.md: the scatter-back, copies and a select
-  were about half of the reset's device time, its physics the other half.)
-
-Drawing each env's next start ahead and resetting only once K of them were used
-(a "spare" per env, 2026-12-13) halved the `conditional`'s read-backs but did not
-change ant's env step on one H100 (2.170 against 2.172 ms at 150 runs, same
-machine, 2026-12-14, BENCHMARKS.md), so it was taken out again: it doubled the
-MJX state each env holds.
+  of states and no select of it afterwards (a profile found the scatter-back,
+  copies and a select about half of the reset's device time; BENCHMARKS.md).
 
 A start pool (`refill_pools`; `make_env(start_pool=P)`, 8 by default on the
 MuJoCo tasks) goes the other way: each env holds the starts of its next P
@@ -38,9 +31,8 @@ episodes, takes one with a plain select when its episode ends, and when any
 env of the batch has used its last, every env's pool is drawn again at once,
 P draws as wide as the whole batch.  A round then comes once per P episodes
 of the batch's fastest env rather than on nearly every step, at the price of
-P start states held per env (ant: 12 KB each, humanoid 20 KB).  On one H100
-(2026-12-15, BENCHMARKS.md) a pool of 8 made ant's and humanoid's env step
-6-17 % faster, refills included.
+P start states held per env (ant: 12 KB each, humanoid 20 KB); BENCHMARKS.md,
+"A start pool", gives its effect.
 
 The values are the same reset of the same key as the plain version, up to
 floating-point reassociation (XLA compiles a batch of K resets differently

@@ -72,7 +72,7 @@ def pack_by_dtype(tree: Any) -> tuple[tuple[jax.Array, ...], Callable[[tuple[jax
 
     `unpack(stack(pack(tree)))` is `stack(tree)` exactly (concatenation and slicing only).  A `scan`
     writes each array it stacks with one dynamic-update-slice per step, which XLA on the GPU runs
-    outside its CUDA graphs, asynchronously (profile of the rollout, 2026-12-13, BENCHMARKS.md): the
+    outside its CUDA graphs, asynchronously (a profile of the rollout, BENCHMARKS.md): the
     rollout's six stored outputs (nine with TD-Ex's successors) become two writes per step.
     """
     leaves, treedef = jax.tree.flatten(tree)
