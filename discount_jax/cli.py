@@ -96,7 +96,7 @@ def _train(args: argparse.Namespace) -> int:
 
     gamma_critic = args.gamma_critic
     if gamma_critic is None:  # hparams' default, needed here for the flip step
-        gamma_critic = 1.0 if args.algorithm == "ppo_fhtd" else 0.99
+        gamma_critic = cfg.default_gamma_critic(args.algorithm)
     gamma = args.gamma if args.gamma is not None else gamma_critic
     flip_t0 = args.flip_t0
     if flip_t0 is None and args.flip:

@@ -208,7 +208,7 @@ def hparams(
     if algorithm not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
     if gamma_critic is None:
-        gamma_critic = 1.0 if algorithm == "ppo_fhtd" else 0.99
+        gamma_critic = default_gamma_critic(algorithm)
     if actor_weighting is None:
         actor_weighting = default_actor_weighting(algorithm)
     for name, value in (("actor_weighting", actor_weighting), ("td_ex_branch", td_ex_branch)):
@@ -234,6 +234,11 @@ def hparams(
     hp = HParams(**{k: np.asarray(v, np.int32 if k in INT_FIELDS else np.float32) for k, v in values.items()})
     check_hparams(hp)
     return hp
+
+
+def default_gamma_critic(algorithm: str) -> float:
+    """The critic's discount an algorithm has unless told otherwise: 1 for PPO-FHTD (its heads do not discount)."""
+    return 1.0 if algorithm == "ppo_fhtd" else 0.99
 
 
 def default_actor_weighting(algorithm: str) -> str:
