@@ -11,7 +11,10 @@ import numpy as np
 import pandas as pd
 
 from discount_jax import config as cfg
-from discount_jax.train import make_train
+from discount_jax import interrupts
+from discount_jax.train import chunk_length, make_trainer
+
+PROGRESS_CHUNK = 25  # iterations per compiled chunk when `run` shows its progress
 
 STATIC_FIELDS = tuple(f.name for f in dataclasses.fields(cfg.StaticConfig))
 HPARAM_KWARGS = (
@@ -91,6 +94,7 @@ def run(
     algorithm: str = "ppo",
     seeds: int | Sequence[int] = 1,
     total_steps: int = 2_000_896,
+    progress: bool = False,
     **options: Any,
 ) -> pd.DataFrame:
     """Trains one configuration for each seed in one compiled program; one row per (seed, iteration).
@@ -98,14 +102,45 @@ def run(
     `options` are static options (`rollout_length`, `num_envs`, `h_max`, ... of
     `StaticConfig`) or hyper-parameters (`gamma_critic`, `horizon`, ... of
     `hparams`).  `h_max`/`n_max`/`flip` default to what the configuration needs.
+    The iterations run in compiled chunks of up to `PROGRESS_CHUNK` (one
+    program, the same for every chunk), so that `progress` can show a bar and
+    SIGINT or SIGTERM stop the run between two polls (`interrupts`).
     """
     static, hp, seed_list = resolve_run(task, algorithm=algorithm, seeds=seeds, total_steps=total_steps, **options)
-    train = jax.jit(jax.vmap(make_train(static), in_axes=(None, 0)))
     start = time.perf_counter()
-    _, metrics = train(cfg.as_arrays(hp), seed_keys(seed_list))
-    metrics = jax.device_get(metrics)
+    desc = f"{task} {algorithm} ({len(seed_list)} seed{'s' if len(seed_list) > 1 else ''})"
+    with interrupts.polled():
+        metrics = _run_in_chunks(static, cfg.as_arrays(hp), seed_keys(seed_list), desc, progress)
     wall = time.perf_counter() - start
     row = cfg.hparams_table(hp)[0]
     frame = metrics_frame(metrics, seed_list, {"task": task, **row})
     frame.attrs.update(static=dataclasses.asdict(static), wall_time_s=wall)
     return frame
+
+
+def _run_in_chunks(static: cfg.StaticConfig, hp: cfg.HParams, keys: jax.Array, desc: str,
+                   progress: bool) -> dict[str, np.ndarray]:  # fmt: skip
+    """`train`'s metrics `[seed, iteration]`, computed chunk by chunk (under a progress bar if `progress`)."""
+    from tqdm.auto import tqdm
+
+    trainer = make_trainer(static)
+    chunk = chunk_length(static.num_iterations, PROGRESS_CHUNK)
+    init = jax.jit(jax.vmap(trainer.init, in_axes=(None, 0)))
+    step = jax.jit(jax.vmap(lambda s, h: trainer.run_iterations(s, h, chunk), in_axes=(0, None)))
+    say = print if progress else (lambda *a, **k: None)
+    say(f"compiling {desc}: {static.num_iterations} iterations in chunks of {chunk}...", flush=True)
+    start = time.perf_counter()
+    state = interrupts.in_thread(init, hp, keys)
+    compiled = interrupts.in_thread(lambda: step.lower(state, hp).compile())
+    say(f"compiled in {time.perf_counter() - start:.1f} s", flush=True)
+    parts = []
+    with tqdm(total=static.num_iterations, desc=desc, unit="it", dynamic_ncols=True, disable=not progress) as bar:
+        for _ in range(static.num_iterations // chunk):
+            state, metrics = compiled(state, hp)
+            parts.append(jax.device_get(interrupts.wait_ready(metrics)))
+            returns = np.asarray(parts[-1]["episode_return"])[:, -1]
+            if np.isfinite(returns).any():
+                bar.set_postfix(mean_return=f"{np.nanmean(np.where(np.isfinite(returns), returns, np.nan)):.1f}",
+                                refresh=False)  # fmt: skip
+            bar.update(chunk)
+    return {k: np.concatenate([np.asarray(p[k]) for p in parts], axis=1) for k in parts[0]}

@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import os
+import shlex
 import sys
 import time
 from pathlib import Path
 from typing import Sequence
 
 from discount_jax import config as cfg
-from discount_jax import envs, linesearch
+from discount_jax import envs, interrupts, linesearch
+
+DEBUG_ENV = "DISCOUNT_JAX_DEBUG"  # set to 1 for the traceback of an error the command reports in one line
 
 
 def _add_train(sub) -> None:
@@ -46,6 +50,7 @@ def _add_train(sub) -> None:
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--format", choices=("csv", "parquet"), default="csv")
     p.add_argument("--force", action="store_true", help="write into an existing non-empty directory")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def add_mjx_solver(parser: argparse.ArgumentParser) -> None:
@@ -119,9 +124,15 @@ def _train(args: argparse.Namespace) -> int:
     options["clip_actions"] = args.clip_actions
     run = dict(algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)
     api.resolve_run(args.task, **run)  # bad input is refused before --out is made
+    made = not args.out.exists()
     out = results.prepare_out_dir(args.out, force=args.force)
     start = time.perf_counter()
-    frame = api.run(args.task, **run)
+    try:
+        frame = api.run(args.task, progress=not args.no_progress, **run)
+    except interrupts.Interrupted as stop:
+        if made and not any(out.iterdir()):
+            out.rmdir()  # nothing was written: leave no empty --out behind
+        raise stop.at("training")
     results.atomic_write_table(out / f"results.{args.format}", frame)
     results.atomic_write_json(
         out / "config.json",
@@ -166,7 +177,15 @@ def _add_plot(sub) -> None:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from discount_jax import plots
+    from discount_jax import plots, results
+
+    if not args.dir.is_dir():
+        raise ValueError(f"{args.dir} is not a directory (give a sweep's or train's output directory)")
+    if results.result_table_path(args.dir) is None or not (args.dir / "config.json").is_file():
+        inside = sorted(str(p.parent) for p in args.dir.glob("*/config.json") if results.result_table_path(p.parent))
+        hint = f"; it holds results in: {', '.join(inside)} (plot each of them)" if inside else ""
+        raise ValueError(f"{args.dir} holds no results (a results table, {' or '.join(results.RESULT_TABLES)}, with "
+                         f"a config.json beside it){hint}")  # fmt: skip
 
     for path in plots.plot_dir(args.dir, force=args.force):
         print(f"wrote {path}")
@@ -222,6 +241,8 @@ def register(name: str, add, handler) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="discount-jax", description=__doc__)
+    parser.add_argument("--debug", action="store_true",
+                        help=f"show the traceback of an error reported in one line (or set {DEBUG_ENV}=1)")  # fmt: skip
     sub = parser.add_subparsers(dest="command", required=True)
     for add, _ in COMMANDS.values():
         add(sub)
@@ -229,13 +250,57 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Runs one command. Expected failures end in one line, `discount-jax CMD: error: ...`, exit 2; SIGINT and
+    SIGTERM in one line that says what is on disk and how to continue, exit 130 and 143."""
     _load_optional_commands()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
     try:
-        return COMMANDS[args.command][1](args)
-    except (ValueError, FileExistsError) as error:
-        print(f"discount-jax {args.command}: error: {error}", file=sys.stderr)
+        with interrupts.handling():
+            return COMMANDS[args.command][1](args)
+    except interrupts.Interrupted as stop:
+        print(f"discount-jax {args.command}: {interrupted_line(args, argv, stop)}", file=sys.stderr, flush=True)
+        if interrupts.busy():  # a compile still runs in a worker: tearing the interpreter down under it crashes
+            sys.stdout.flush()
+            os._exit(stop.exit_code)
+        return stop.exit_code
+    except Exception as error:
+        if debug or not _expected(error):
+            raise
+        print(f"discount-jax {args.command}: error: {error_line(error)}", file=sys.stderr)
         return 2
+
+
+def _expected(error: Exception) -> bool:
+    """Failures a user causes or meets (bad input, the file system, a damaged checkpoint): one line, no traceback."""
+    if isinstance(error, (ValueError, OSError)):
+        return True
+    return type(error).__name__ == "CheckpointError"
+
+
+def error_line(error: Exception) -> str:
+    """The one-line message of an expected error: an `OSError` as `what: path` (e.g. a read-only file system)."""
+    if isinstance(error, OSError) and error.strerror and not isinstance(error, FileExistsError):
+        return f"{error.filename}: {error.strerror}" if error.filename else error.strerror
+    return str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+
+
+def interrupted_line(args: argparse.Namespace, argv: list[str], stop: interrupts.Interrupted) -> str:
+    """What was interrupted, what is safely on disk, and the command that continues (sweep) or redoes it."""
+    during = f" during {stop.where}" if stop.where else ""
+    head = f"interrupted by {stop.signal_name}{during}"
+    if args.command == "sweep":
+        from discount_jax import sweep
+
+        again = [a for a in argv if a != "--force"]
+        again = again if "--resume" in again else [*again, "--resume"]
+        return f"{head}; {sweep.describe_progress(args.out)}; continue with: {shlex.join(['discount-jax', *again])}"
+    if args.command == "train":
+        kept = "nothing was written (train keeps no checkpoint)"
+    else:
+        kept = "the files it had written are whole (each is written atomically)"
+    return f"{head}; {kept}; run it again with: {shlex.join(['discount-jax', *argv])}"
 
 
 def _load_optional_commands() -> None:

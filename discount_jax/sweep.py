@@ -37,14 +37,23 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from discount_jax import cli
 from discount_jax import config as cfg
-from discount_jax import envs, experiment as exp_mod, merge, results
-from discount_jax.train import make_trainer
+from discount_jax import envs, experiment as exp_mod, interrupts, merge, results
+from discount_jax.train import chunk_length, make_trainer
 
 STAGES = ("search", "final")
 
 
 class SweepInterrupted(RuntimeError):
     """Raised by the `stop_after_chunks` hook (tests use it to simulate a kill)."""
+
+
+class CheckpointError(RuntimeError):
+    """A stage's latest checkpoint cannot be read: which stage, which path, and what to delete to go on."""
+
+
+def say(message: str) -> None:
+    """One status line of a sweep (what compiles, what a resume reuses), flushed at once."""
+    print(message, flush=True)
 
 
 @dataclasses.dataclass
@@ -125,23 +134,28 @@ def _pad_runs(tree, n_devices: int):
     return jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[:1], extra, 0)]), tree)
 
 
-def _chunk_size(num_iterations: int, wanted: int) -> int:
-    """The largest divisor of `num_iterations` not above `wanted` (one compiled chunk length)."""
-    return max(d for d in range(1, min(wanted, num_iterations) + 1) if num_iterations % d == 0)
-
-
 class _Checkpoints:
-    """Orbax checkpoints of a stage: the train state, the metrics so far and the chunk counter."""
+    """Orbax checkpoints of a stage: the train state, the metrics so far and the chunk counter.
+
+    The two latest finalised checkpoints are kept, so that a latest one that cannot be read costs one
+    checkpoint interval, not the stage.
+    """
+
+    KEEP = 2
 
     def __init__(self, directory: Path):
         import orbax.checkpoint as ocp
 
         self._ocp = ocp
-        options = ocp.CheckpointManagerOptions(max_to_keep=1)
+        self.directory = directory
+        options = ocp.CheckpointManagerOptions(max_to_keep=self.KEEP)
         self.manager = ocp.CheckpointManager(directory.resolve(), options=options)
 
     def latest(self) -> int | None:
         return self.manager.latest_step()
+
+    def steps(self) -> list[int]:
+        return sorted(int(s) for s in self.manager.all_steps())
 
     @staticmethod
     def _split(payload: dict) -> tuple[dict, list, Any]:
@@ -152,8 +166,9 @@ class _Checkpoints:
 
     def save(self, chunk: int, payload: dict) -> None:
         saved, _, _ = self._split(payload)
-        self.manager.save(chunk, args=self._ocp.args.StandardSave(saved))
-        self.manager.wait_until_finished()
+        with interrupts.deferred():  # a stop waits for the checkpoint to be finalised
+            self.manager.save(chunk, args=self._ocp.args.StandardSave(saved))
+            self.manager.wait_until_finished()
 
     def restore(self, chunk: int, template: dict) -> dict:
         saved, leaves, treedef = self._split(template)
@@ -161,8 +176,77 @@ class _Checkpoints:
         restored = self.manager.restore(chunk, args=self._ocp.args.StandardRestore(abstract))
         return jax.tree.unflatten(treedef, [restored.get(str(i), x) for i, x in enumerate(leaves)])
 
+    def read_all(self, chunk: int) -> None:
+        """Reads every array of checkpoint `chunk` (no template needed): raises what orbax raises if one is bad."""
+        self.manager.restore(chunk, args=self._ocp.args.StandardRestore())
+
     def close(self) -> None:
         self.manager.close()
+
+
+UNFINALISED = "*.orbax-checkpoint-tmp*"  # orbax's name for a checkpoint whose write did not finish
+
+
+def check_checkpoints(out: Path) -> None:
+    """Before anything compiles on `--resume`: every unfinished stage's latest checkpoint is read whole.
+
+    A checkpoint whose write was cut short (never finalised) is removed, and said so: its stage resumes from
+    the checkpoint before it. One that cannot be read raises `CheckpointError`, naming the stage, the path and
+    what to delete; nothing in `out` is changed then.
+    """
+    root = out / "checkpoints"
+    if not root.is_dir():
+        return
+    for directory in sorted(p for p in root.iterdir() if p.is_dir()):
+        name = directory.name
+        if (out / "stages" / f"{name}.csv").is_file():
+            continue  # finished: its table supersedes the checkpoint
+        discard_unfinalised(directory)
+        checkpoints = _Checkpoints(directory)
+        try:
+            steps = checkpoints.steps()
+            if not steps:
+                continue
+            try:
+                checkpoints.read_all(steps[-1])
+            except Exception as error:  # noqa: BLE001 - orbax and TensorStore raise many kinds
+                path = directory / str(steps[-1])
+                then = (f"it then resumes from its checkpoint after chunk {steps[-2]}" if len(steps) > 1
+                        else "it then starts again from its first chunk")  # fmt: skip
+                cause = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+                raise CheckpointError(
+                    f"stage {name}: its checkpoint after chunk {steps[-1]} ({path}) cannot be read ({cause}); "
+                    f"delete that directory and resume again: {then}"
+                ) from error
+        finally:
+            checkpoints.close()
+
+
+def describe_progress(out: Path) -> str:
+    """What a sweep in `out` has safely on disk: its finished stages and each unfinished one's latest checkpoint."""
+    out = Path(out)
+    finished = sorted(p.stem for p in (out / "stages").glob("*.csv")) if (out / "stages").is_dir() else []
+    saved = []
+    if (out / "checkpoints").is_dir():
+        for directory in sorted(p for p in (out / "checkpoints").iterdir() if p.is_dir()):
+            steps = sorted(int(p.name) for p in directory.iterdir() if p.is_dir() and p.name.isdigit())
+            if steps and directory.name not in finished:
+                saved.append(f"{directory.name} up to chunk {steps[-1]}")
+    parts = []
+    if finished:
+        parts.append(f"finished stages: {', '.join(finished)}")
+    if saved:
+        parts.append(f"checkpoints: {', '.join(saved)}")
+    return f"safe in {out}: {'; '.join(parts)}" if parts else f"nothing finished or checkpointed yet in {out}"
+
+
+def discard_unfinalised(directory: Path) -> None:
+    """Removes the checkpoints of `directory` whose write never finished, with one line for each."""
+    if not directory.is_dir():
+        return
+    for tmp in sorted(directory.glob(UNFINALISED)):
+        say(f"{directory.name}: discarding an unfinalised checkpoint ({tmp.name}: its write was cut short)")
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def run_stage(
@@ -173,17 +257,26 @@ def run_stage(
     resume: bool = False,
     progress: bool = True,
     stop_after_chunks: int | None = None,
+    name: str | None = None,
 ) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """Runs one stage's program in chunks; returns its tidy table and timings."""
+    """Runs one stage's program in chunks; returns its tidy table and timings.
+
+    SIGINT and SIGTERM (`interrupts`) stop it between chunks or inside one, never inside a checkpoint's
+    write; the `Interrupted` it raises says which chunk was running.
+    """
     static = plan.static
-    chunk = _chunk_size(static.num_iterations, scale.chunk_iterations)
+    name = name or f"{plan.task}-{plan.stage}"
+    chunk = chunk_length(static.num_iterations, scale.chunk_iterations)
     n_chunks = static.num_iterations // chunk
     n_runs = len(plan.runs)
     mesh = _mesh()
     keys = np.stack([np.asarray(jax.random.PRNGKey(int(s))) for s in plan.runs.seed])
     hp = _shard(_pad_runs(plan.hparams, mesh.size), mesh)
     keys = _shard(_pad_runs(keys, mesh.size), mesh)
-    init, step, compiled, compile_s = _program(static, chunk, hp, keys)
+    try:
+        init, step, compiled, compile_s = _program(static, chunk, hp, keys, name=name, n_runs=n_runs)
+    except interrupts.Interrupted as stop:
+        raise stop.at(f"compiling {name}")
     state = init(hp, keys)
 
     padded = len(np.asarray(plan.hparams.algorithm)) + (-n_runs) % mesh.size
@@ -195,13 +288,15 @@ def run_stage(
         first = int(checkpoints.latest())
         restored = checkpoints.restore(first, {"state": state, "metrics": buffer})
         state, buffer = restored["state"], {k: np.asarray(v) for k, v in restored["metrics"].items()}
+        say(f"{name}: resuming at chunk {first + 1} of {n_chunks} (its checkpoint after chunk {first})")
 
-    bar = _progress_bar(static.num_iterations, f"{plan.task} {plan.stage} ({n_runs} runs)", progress, first * chunk)
+    bar = _progress_bar(static.num_iterations, f"{name} ({n_runs} runs)", progress, first * chunk)
     start = time.perf_counter()
+    c = first
     try:
         for c in range(first, n_chunks):
             state, metrics = compiled(state, hp)
-            metrics = _fetch(metrics)
+            metrics = _fetch(interrupts.wait_ready(metrics))
             for k, v in metrics.items():
                 buffer[k][:, c * chunk : (c + 1) * chunk] = np.asarray(v)
             _update_bar(bar, chunk, buffer["episode_return"][:n_runs, (c + 1) * chunk - 1])
@@ -210,6 +305,8 @@ def run_stage(
                 checkpoints.save(done, {"state": state, "metrics": buffer})
             if stop_after_chunks is not None and done >= stop_after_chunks and done < n_chunks:
                 raise SweepInterrupted(f"stopped after chunk {done} of {n_chunks}")
+    except interrupts.Interrupted as stop:
+        raise stop.at(f"{name}, chunk {c + 1} of {n_chunks}")
     finally:
         bar.close()
         checkpoints.close()
@@ -223,18 +320,22 @@ def run_stage(
 _PROGRAMS: dict = {}
 
 
-def _program(static: cfg.StaticConfig, chunk: int, hp, keys):
+def _program(static: cfg.StaticConfig, chunk: int, hp, keys, *, name: str = "stage", n_runs: int | None = None):
     """The jitted init and the compiled chunk program, cached per (static config, chunk, run count, devices).
 
     Stages with the same shapes (a search and a final stage of equal run
     counts, or a resumed stage) share one compilation.  Returns the compile
-    time of this call (0 when cached).
+    time of this call (0 when cached).  The compile runs in a worker thread
+    (`interrupts.in_thread`), so that a signal stops the sweep during it, and
+    is announced with its size and then its time.
     """
     n_padded = int(keys.shape[0])
     static = program_static(static, n_padded, len(jax.devices()))
     cache_key = (static, chunk, n_padded, len(jax.devices()))
+    size = f"{n_runs or n_padded} runs x {static.num_iterations} iterations (chunks of {chunk}), {static.task}"
     if cache_key in _PROGRAMS:
         init, step, compiled = _PROGRAMS[cache_key]
+        say(f"{name}: {size}, on the program compiled for an earlier stage of the same shapes")
         return init, step, compiled, 0.0
     trainer = make_trainer(static)
     # Every leaf of the inputs, state and metrics has the run axis first: shard it, so the
@@ -247,8 +348,10 @@ def _program(static: cfg.StaticConfig, chunk: int, hp, keys):
         in_shardings=(runs, runs), out_shardings=runs, donate_argnums=donate,
     )  # fmt: skip
     start = time.perf_counter()
-    compiled = step.lower(init(hp, keys), hp).compile()
+    say(f"compiling {name}: {size}, on {len(jax.devices())} {jax.default_backend()} device(s)...")
+    compiled = interrupts.in_thread(lambda: step.lower(init(hp, keys), hp).compile())  # traced there too
     compile_s = time.perf_counter() - start
+    say(f"compiled {name} in {compile_s:.1f} s")
     _PROGRAMS[cache_key] = (init, step, compiled)
     return init, step, compiled, compile_s
 
@@ -336,8 +439,9 @@ def run_sweep(
     identity = _identity([experiment], scale_name, scale)
     _prepare(out, identity, resume=resume, force=force)
     started = time.perf_counter()
-    done = _run_programs([experiment], scale_name, scale, out, resume, progress, stop_after, merged=False)
-    return _write_experiment(out, experiment, identity, done[experiment.name], started, plot)
+    with interrupts.polled():  # SIGINT and SIGTERM are raised at the runner's polls (`interrupts`)
+        done = _run_programs([experiment], scale_name, scale, out, resume, progress, stop_after, merged=False)
+        return _write_experiment(out, experiment, identity, done[experiment.name], started, plot)
 
 
 def run_sweeps(
@@ -366,12 +470,13 @@ def run_sweeps(
     identity = _identity(experiments, scale_name, scale)
     _prepare(out, identity, resume=resume, force=force)
     started = time.perf_counter()
-    done = _run_programs(experiments, scale_name, scale, out, resume, progress, stop_after, merged=True)
     tables = {}
-    for e in experiments:
-        merged_with = [n for n in names if n != e.name]
-        tables[e.name] = _write_experiment(out / e.name, e, {**identity, "experiment": e.name,
-                                           "merged_with": merged_with}, done[e.name], started, plot)  # fmt: skip
+    with interrupts.polled():  # SIGINT and SIGTERM are raised at the runner's polls (`interrupts`)
+        done = _run_programs(experiments, scale_name, scale, out, resume, progress, stop_after, merged=True)
+        for e in experiments:
+            merged_with = [n for n in names if n != e.name]
+            tables[e.name] = _write_experiment(out / e.name, e, {**identity, "experiment": e.name,
+                                               "merged_with": merged_with}, done[e.name], started, plot)  # fmt: skip
     return tables
 
 
@@ -429,21 +534,27 @@ def _write_experiment(out: Path, experiment, identity: dict, done: _Done, starte
     """An experiment's `results.csv`, `chosen_lr.csv`, `config.json` (and plots) in `out`."""
     table = pd.concat(done.tables, ignore_index=True)
     table.insert(0, "experiment", experiment.name)
-    if jax.process_index() == 0:
-        results.atomic_write_table(out / "results.csv", table)
-        results.atomic_write_table(out / "chosen_lr.csv", pd.concat(done.chosen, ignore_index=True))
-        results.atomic_write_json(out / "config.json", {
-            **identity, "title": experiment.title, "metric": experiment.metric, "selection": experiment.selection,
-            "tasks": list(dict.fromkeys(table.task)), "configs": [dataclasses.asdict(c) for c in experiment.configs],
-            "flips": list(experiment.flips), "versions": results.package_versions(),
-            "device": results.device_description(), "stages": done.stages,
-            "wall_time_s": time.perf_counter() - started,
-        })  # fmt: skip
-        if plot:
-            from discount_jax import plots
+    with interrupts.deferred():
+        if jax.process_index() == 0:
+            _write_outputs(out, experiment, identity, done, table, started)
+    if plot and jax.process_index() == 0:
+        from discount_jax import plots
 
-            plots.plot_dir(out, force=True)
+        plots.plot_dir(out, force=True)
     return table
+
+
+def _write_outputs(out: Path, experiment, identity: dict, done: _Done, table: pd.DataFrame, started: float) -> None:
+    """`results.csv`, `chosen_lr.csv` and `config.json`, each written atomically."""
+    results.atomic_write_table(out / "results.csv", table)
+    results.atomic_write_table(out / "chosen_lr.csv", pd.concat(done.chosen, ignore_index=True))
+    results.atomic_write_json(out / "config.json", {
+        **identity, "title": experiment.title, "metric": experiment.metric, "selection": experiment.selection,
+        "tasks": list(dict.fromkeys(table.task)), "configs": [dataclasses.asdict(c) for c in experiment.configs],
+        "flips": list(experiment.flips), "versions": results.package_versions(),
+        "device": results.device_description(), "stages": done.stages,
+        "wall_time_s": time.perf_counter() - started,
+    })  # fmt: skip
 
 
 def _prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
@@ -468,6 +579,8 @@ def _prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
             raise ValueError(f"{out} holds a different sweep ({previous['experiment']} at {previous['scale']}; "
                              f"differs in {', '.join(differences)}); resume needs the same experiment, scale "
                              f"and options{why}")  # fmt: skip
+    if resume:
+        check_checkpoints(out)
     if force:
         for name in ("checkpoints", "stages", "plots"):
             shutil.rmtree(out / name, ignore_errors=True)
@@ -507,14 +620,15 @@ def _stage(plan: StagePlan, name: str, scale, out, resume, progress, stop_after)
     stop_after_chunks = stop_after[1] if stop_after and stop_after[0] == name else None
     done = out / "stages" / f"{name}.csv"
     if resume and done.exists():
+        say(f"{name}: done, read from {done}")
         return pd.read_csv(done), json.loads((out / "stages" / f"{name}.json").read_text())
-    table, timing = run_stage(
-        plan, scale, out / "checkpoints" / name, resume=resume, progress=progress, stop_after_chunks=stop_after_chunks
-    )
-    if jax.process_index() == 0:
-        results.atomic_write_table(done, table)
-        results.atomic_write_json(out / "stages" / f"{name}.json", timing)
-    shutil.rmtree(out / "checkpoints" / name, ignore_errors=True)  # the stage's table supersedes it
+    table, timing = run_stage(plan, scale, out / "checkpoints" / name, resume=resume, progress=progress,
+                              stop_after_chunks=stop_after_chunks, name=name)  # fmt: skip
+    with interrupts.deferred():  # the table, its timing and the checkpoints' removal go together
+        if jax.process_index() == 0:
+            results.atomic_write_table(done, table)
+            results.atomic_write_json(out / "stages" / f"{name}.json", timing)
+        shutil.rmtree(out / "checkpoints" / name, ignore_errors=True)  # the stage's table supersedes it
     return (pd.read_csv(done) if jax.process_index() == 0 else table), timing
 
 
@@ -584,13 +698,28 @@ def _sweep(args) -> int:
         tables = {experiments[0].name: run_sweep(experiments[0], args.scale, args.out, **options)}
     else:
         tables = run_sweeps(experiments, args.scale, args.out, **options)
-    print(f"wrote {args.out}")
     for experiment in experiments:
         table = tables[experiment.name]
+        where = args.out if len(experiments) == 1 else args.out / experiment.name
         final = table[(table.stage == "final") & (table.iteration == table.iteration.max())]
+        seeds = final.groupby(["task", "flip", "config"], sort=False)["seed"].nunique()
         summary = final.groupby(["task", "flip", "config"], sort=False)[experiment.metric].mean()
-        print(f"{experiment.name}: final {experiment.metric} (mean over seeds):\n{summary.to_string()}")
+        print(f"{experiment.name}: final {experiment.metric}, mean over {_count(seeds)} seeds per configuration "
+              f"(the last iteration of the final stage):\n{summary.to_string()}")  # fmt: skip
+        print(f"{experiment.name}: results in {where / 'results.csv'}, chosen learning rates in "
+              f"{where / 'chosen_lr.csv'}, configuration in {where / 'config.json'}")  # fmt: skip
+        figures = sorted((where / "plots").glob("*.png")) if not args.no_plot else []
+        if figures:
+            print(f"{experiment.name}: figures {', '.join(str(f) for f in figures)}")
+    if args.scale in exp_mod.NOT_PAPER_PROTOCOL:
+        print(f"scale {args.scale}: {exp_mod.NOT_PAPER_PROTOCOL[args.scale]}")
     return 0
+
+
+def _count(values: pd.Series) -> str:
+    """`n`, or `a-b` where the configurations have different counts."""
+    low, high = int(values.min()), int(values.max())
+    return f"{low}" if low == high else f"{low}-{high}"
 
 
 cli.register("sweep", _add_sweep, _sweep)

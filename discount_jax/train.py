@@ -262,6 +262,11 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
     return Trainer(static, init, rollout, update_step, learn, iterate, run_iterations, train)
 
 
+def chunk_length(num_iterations: int, wanted: int) -> int:
+    """The largest divisor of `num_iterations` not above `wanted`: one compiled chunk length for the whole run."""
+    return max(d for d in range(1, min(wanted, num_iterations) + 1) if num_iterations % d == 0)
+
+
 def make_train(static: cfg.StaticConfig) -> Callable[[cfg.HParams, jax.Array], tuple[TrainState, dict]]:
     """A pure `train(hparams, key) -> (state, metrics)`; `jit(vmap(vmap(train, (None, 0)), (0, None)))` sweeps.
 

@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -94,6 +95,62 @@ def test_killed_sweep_resumes_to_identical_results(full_sweep, tmp_path):
     sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, resume=True)
     resumed, uninterrupted = pd.read_csv(out / "results.csv"), pd.read_csv(full_out / "results.csv")
     pd.testing.assert_frame_equal(resumed, uninterrupted)
+
+
+def _tree(directory):
+    """Every file under `directory` with its bytes: what a refusal must leave as it was."""
+    return {str(f.relative_to(directory)): f.read_bytes() for f in sorted(directory.rglob("*")) if f.is_file()}
+
+
+def test_an_unreadable_checkpoint_is_refused_before_compiling_and_the_previous_one_is_kept(
+    full_sweep, tmp_path, monkeypatch, capsys
+):
+    experiment, full_out, _ = full_sweep
+    out = tmp_path / "corrupt"
+    with pytest.raises(sweep.SweepInterrupted):  # checkpoints after chunks 1, 2 and 3; the two latest are kept
+        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, stop_after=("probe-search", 3))
+    stage = out / "checkpoints" / "probe-search"
+    assert sorted(p.name for p in stage.iterdir() if p.name.isdigit()) == ["2", "3"]
+    data = max((f for f in (stage / "3").rglob("*") if f.is_file()), key=lambda f: f.stat().st_size)
+    data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])  # a truncated array file
+    before = _tree(out)
+
+    def no_compile(*args, **kwargs):
+        raise AssertionError("compiled before the checkpoint was checked")
+
+    monkeypatch.setattr(sweep, "_program", no_compile)
+    with pytest.raises(sweep.CheckpointError) as refused:
+        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
+    message = str(refused.value)
+    assert "stage probe-search" in message and str(stage / "3") in message
+    assert "delete that directory" in message and "after chunk 2" in message and "\n" not in message
+    assert _tree(out) == before  # nothing else in the directory changed
+
+    # The fix it names works: without checkpoint 3 the stage resumes from checkpoint 2, to the same results.
+    monkeypatch.undo()
+    shutil.rmtree(stage / "3")
+    (stage / "4.orbax-checkpoint-tmp-1").mkdir()  # and a write cut short by a kill is discarded, said so
+    capsys.readouterr()
+    sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
+    said = capsys.readouterr().out
+    assert "discarding an unfinalised checkpoint (4.orbax-checkpoint-tmp-1" in said
+    assert "probe-search: resuming at chunk 3 of 4" in said
+    pd.testing.assert_frame_equal(pd.read_csv(out / "results.csv"), pd.read_csv(full_out / "results.csv"))
+
+
+def test_a_resume_says_what_it_reuses_and_where_it_continues(full_sweep, tmp_path, capsys):
+    experiment, _, _ = full_sweep
+    out = tmp_path / "said"
+    with pytest.raises(sweep.SweepInterrupted):
+        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, stop_after=("probe-final", 2))
+    assert sweep.describe_progress(out) == (f"safe in {out}: finished stages: probe-search; checkpoints: "
+                                            "probe-final up to chunk 2")  # fmt: skip
+    capsys.readouterr()
+    sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
+    said = capsys.readouterr().out.splitlines()
+    assert f"probe-search: done, read from {out / 'stages' / 'probe-search.csv'}" in said
+    assert "probe-final: resuming at chunk 3 of 4 (its checkpoint after chunk 2)" in said
+    assert sweep.describe_progress(tmp_path / "none") == f"nothing finished or checkpointed yet in {tmp_path / 'none'}"
 
 
 def test_sharded_over_four_host_devices_equals_one_device(full_sweep, experiment_file, tmp_path):
