@@ -44,12 +44,11 @@ in float64 NumPy; std is the population std (``ddof=0``).
 
 from __future__ import annotations
 
-import json
+import io
 import os
-import platform
-import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -327,7 +326,7 @@ def run_mrp(
     )
 
 
-def _plot_one(df: pd.DataFrame, metric: str, ylabel: str, title: str, path: str) -> None:
+def _plot_one(df: pd.DataFrame, metric: str, ylabel: str, title: str, path: Path) -> None:
     # Object-oriented Agg canvas: no pyplot, no global backend switch.
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -349,65 +348,45 @@ def _plot_one(df: pd.DataFrame, metric: str, ylabel: str, title: str, path: str)
     ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    _atomic_write(path, lambda f: fig.savefig(f, format="png"), binary=True)
+    from discount_jax import results
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png")
+    results.atomic_write_bytes(Path(path), buffer.getvalue())
 
 
-def plot_mrp(df: pd.DataFrame, out_dir: str) -> list[str]:
+def plot_mrp(df: pd.DataFrame, out_dir: str | os.PathLike) -> list[Path]:
     """Write ``state_aliasing.png`` (NRE vs γ) and ``state_aliasing_false.png``
     (RE vs γ), one curve per α with a ±1 std band. Returns the two paths."""
     missing = set(COLUMNS) - set(df.columns)
     if missing:
         raise ValueError(f"df lacks columns {sorted(missing)}")
-    os.makedirs(out_dir, exist_ok=True)
-    nre_path = os.path.join(out_dir, "state_aliasing.png")
-    re_path = os.path.join(out_dir, "state_aliasing_false.png")
+    nre_path = Path(out_dir) / "state_aliasing.png"
+    re_path = Path(out_dir) / "state_aliasing_false.png"
     _plot_one(df, "nre", "normalized representation error", "NRE vs γ", nre_path)
     _plot_one(df, "re", "representation error", "RE vs γ", re_path)
     return [nre_path, re_path]
 
 
-def _atomic_write(path: str, write: Callable, *, binary: bool = False) -> None:
-    """Write via a temp file in the same directory, then ``os.replace``."""
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb" if binary else "w") as f:
-            write(f)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; use the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def mrp_main(out_dir: str, trials: int, seed: int, force: bool) -> None:
+def mrp_main(out_dir: str | os.PathLike, trials: int, seed: int, force: bool) -> None:
     """Run the full SPEC §7 sweep and write ``mrp.csv``, ``config.json``,
     ``state_aliasing.png`` and ``state_aliasing_false.png`` into ``out_dir``.
 
-    Refuses (ValueError) an existing non-empty ``out_dir`` unless ``force``
+    Refuses (FileExistsError) an existing non-empty ``out_dir`` unless ``force``
     (which then overwrites the four files and leaves others alone).
     """
-    if os.path.exists(out_dir):
-        if not os.path.isdir(out_dir):
-            raise ValueError(f"out_dir {out_dir!r} exists and is not a directory")
-        if os.listdir(out_dir) and not force:
-            raise ValueError(
-                f"out_dir {out_dir!r} exists and is not empty; pass --force (force=True) to overwrite"
-            )
+    from discount_jax import results
+
     if int(trials) < 1:
         raise ValueError(f"trials must be >= 1, got {trials}")
-    os.makedirs(out_dir, exist_ok=True)
+    out = results.prepare_out_dir(Path(out_dir), force=force)
 
     t0 = time.perf_counter()
     df = run_mrp(jax.random.key(int(seed)), trials=int(trials))
     run_s = time.perf_counter() - t0
 
-    _atomic_write(os.path.join(out_dir, "mrp.csv"), lambda f: df.to_csv(f, index=False))
-    plot_mrp(df, out_dir)
-    dev = jax.devices()[0]
+    results.atomic_write_table(out / "mrp.csv", df)
+    plot_mrp(df, out)
     config = {
         "experiment": "mrp_state_aliasing",
         "trials": int(trials),
@@ -419,25 +398,8 @@ def mrp_main(out_dir: str, trials: int, seed: int, force: bool) -> None:
         "noise_std": NOISE_STD,
         "dtype": "float32",
         "std_ddof": 0,
-        "versions": {
-            "jax": jax.__version__,
-            "jaxlib": _jaxlib_version(),
-            "numpy": np.__version__,
-            "pandas": pd.__version__,
-            "python": platform.python_version(),
-        },
-        "device": {"platform": dev.platform, "kind": dev.device_kind, "name": str(dev)},
+        "versions": results.package_versions(),
+        "device": results.device_description(),
         "wall_time_s": {"run_mrp": run_s, "total": time.perf_counter() - t0},
     }
-    _atomic_write(
-        os.path.join(out_dir, "config.json"), lambda f: f.write(json.dumps(config, indent=2) + "\n")
-    )
-
-
-def _jaxlib_version() -> str | None:
-    try:
-        import jaxlib
-
-        return jaxlib.__version__
-    except Exception:  # pragma: no cover
-        return None
+    results.atomic_write_json(out / "config.json", config)

@@ -183,7 +183,7 @@ def test_mrp_main_writes_outputs_and_refuses_nonempty(tmp_path):
         data = (out / png).read_bytes()
         assert len(data) > 1000 and data[:8] == b"\x89PNG\r\n\x1a\n"
 
-    with pytest.raises(ValueError, match="mrp_out"):
+    with pytest.raises(FileExistsError, match="mrp_out.*--force"):
         mrp.mrp_main(str(out), trials=3, seed=0, force=False)
     mrp.mrp_main(str(out), trials=3, seed=1, force=True)
     assert json.loads((out / "config.json").read_text())["seed"] == 1
