@@ -196,7 +196,9 @@ def test_fhtd_heads_converge_to_the_h_step_values_on_the_chain():
         heads.append(np.asarray(networks.Critic(length).apply(params, normalizer.normalize(raw_obs))[1]))
     # Parameterisation 1 with H = 3 trains heads 1..3 only; parameterisation 2 trains all of them,
     # and its head H = L (>= the episode length) is the undiscounted value, as gamma_critic = 1 would be.
-    np.testing.assert_allclose(heads[0][:, :3], truth[:, :3], atol=0.1)
+    # After 80 iterations the heads sit within about 0.13 of their values, the exact gap depending on the CPU's
+    # rounding (0.128 on an AMD EPYC; under 0.1 on the CI machine); a head with a wrong target is off by >= 1.
+    np.testing.assert_allclose(heads[0][:, :3], truth[:, :3], atol=0.2)
     assert np.all(np.abs(heads[0][:, 3:]) < 0.1)
     np.testing.assert_allclose(heads[1], truth, atol=0.2)
     np.testing.assert_allclose(heads[1][:, -1], length - position, atol=0.2)
