@@ -13,6 +13,7 @@ then ``os.replace``.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -25,13 +26,16 @@ import pandas as pd
 from matplotlib import colormaps, rc_context
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from discount_jax import results
 
 __all__ = [
     "METRIC_NAMES",
+    "band_caption",
     "learning_curves",
+    "learning_curve_figure",
     "plot_experiment",
     "plot_dir",
     "read_results",
@@ -293,13 +297,66 @@ def _panel_order(df: pd.DataFrame, curves: pd.DataFrame, panel_keys: list) -> li
     return sorted(panels, key=rank)
 
 
-def _grid_shape(panels: list, panel_keys: list) -> tuple[int, int]:
-    n = len(panels)
-    if len(panel_keys) == 3:  # search: a row per (task, flip), a column per config
-        ncols = len({p[2] for p in panels})
-        return math.ceil(n / ncols), ncols
-    ncols = 2 if n == 4 else min(n, 3)
-    return math.ceil(n / ncols), ncols
+def _layout(panels: list, panel_keys: list) -> tuple[int, int, list[tuple[int, int]]]:
+    """The grid's rows and columns, and each panel's (row, column).
+
+    At most 3 columns (2 for 4 panels), filled row by row. The search figure
+    starts every (task, flip) on a new row, so that a row holds one task's
+    configurations and its y label and range are that task's.
+    """
+    if len(panel_keys) == 2:
+        groups = [panels]
+    else:
+        groups = [list(g) for _, g in itertools.groupby(panels, key=lambda p: (p[0], bool(p[1])))]
+    widest = max(len(g) for g in groups)
+    ncols = 2 if widest == 4 else min(widest, 3)
+    cells, row = [], 0
+    for group in groups:
+        cells += [(row + i // ncols, i % ncols) for i in range(len(group))]
+        row += math.ceil(len(group) / ncols)
+    return row, ncols, cells
+
+
+SHAREY = ("task", "figure")
+
+
+def _share_y(axes: dict, sharey: str) -> None:
+    """One y-range per task (``sharey="task"``) or for the whole figure (``"figure"``).
+
+    Per task by default: the tasks' returns differ by orders of magnitude
+    (humanoidstandup's run to ~1e5, hopper's to ~1e3), so one range across
+    tasks would flatten most panels; within a task (its configurations in the
+    search figure, its original and flipped panels) the values are comparable
+    and the shared range makes the panels so.
+    """
+    if sharey not in SHAREY:
+        raise ValueError(f"sharey must be one of {SHAREY}, got {sharey!r}")
+    first: dict = {}
+    for panel, ax in axes.items():
+        key = panel[0] if sharey == "task" else None
+        if key in first:
+            ax.sharey(first[key])
+        else:
+            first[key] = ax
+
+
+def _label_axes(grid, metric: str) -> None:
+    """The y label on every row's first panel; the x label on every panel with no panel below it.
+
+    A panel whose left neighbour shares its y-range shows no y tick labels (they would repeat).
+    """
+    nrows, ncols = grid.shape
+    for r in range(nrows):
+        for c in range(ncols):
+            ax = grid[r, c]
+            if not ax.get_visible():
+                continue
+            if c == 0:
+                ax.set_ylabel(metric_label(metric))
+            elif ax.get_shared_y_axes().joined(ax, grid[r, c - 1]):
+                ax.tick_params(labelleft=False)
+            if r == nrows - 1 or not grid[r + 1, c].get_visible():
+                ax.set_xlabel("Environment steps")
 
 
 def _draw_panel(ax, panel_curves: pd.DataFrame, line_order: list, styles: dict) -> None:
@@ -318,33 +375,119 @@ def _draw_panel(ax, panel_curves: pd.DataFrame, line_order: list, styles: dict) 
     ax.set_xlim(left=min(0.0, float(panel_curves["env_steps"].min())))
 
 
-def _build_figure(df: pd.DataFrame, metric: str, title: str | None,
-                  stage: str | None) -> Figure:
+CHOSEN_COLUMNS = ("task", "config", "flip", *SEARCH_KEYS)
+CHOSEN_LABEL = "chosen (α_A, β), drawn bold: the final runs' learning rates"
+
+
+def _chosen_pairs(chosen: pd.DataFrame | None) -> dict:
+    """(task, flip, config) -> (lr_actor, critic_lr_ratio), from a ``chosen_lr.csv`` table."""
+    if chosen is None:
+        return {}
+    missing = [c for c in CHOSEN_COLUMNS if c not in chosen.columns]
+    if missing:
+        raise ValueError(f"the chosen learning-rate table lacks the columns {missing}")
+    flips = _as_bool(chosen["flip"])
+    return {(str(r.task), bool(f), str(r.config)): (float(r.lr_actor), float(r.critic_lr_ratio))
+            for r, f in zip(chosen.itertuples(index=False), flips)}
+
+
+def _mark_chosen(ax, panel_curves: pd.DataFrame, pair: tuple[float, float] | None) -> bool:
+    """Draw the chosen pair's curve bold with a star at its last point; False if it is not in the panel.
+
+    The star sits where the search scored the pair: the end of the run.
+    """
+    if pair is None:
+        return False
+    match = np.isclose(panel_curves["lr_actor"], pair[0]) & np.isclose(panel_curves["critic_lr_ratio"], pair[1])
+    line = panel_curves[match & np.isfinite(panel_curves["mean"])].sort_values("env_steps")
+    if len(line) == 0:
+        return False
+    label = line["_line"].iloc[0]
+    curve = next(artist for artist in ax.lines if artist.get_label() == label)
+    curve.set_linewidth(2.6)
+    curve.set_zorder(3)
+    ax.plot([line["env_steps"].iloc[-1]], [line["mean"].iloc[-1]], linestyle="none", marker="*",
+            markersize=13, color=curve.get_color(), markeredgecolor="black", zorder=4, label=CHOSEN_LABEL)
+    return True
+
+
+TINY_NOTE = "tiny scale: a smoke test, not a result"
+SMOKE_TEST_MARK = "SMOKE TEST"
+
+
+def band_caption(curves: pd.DataFrame, curve_keys: Sequence[str]) -> str:
+    """What a figure's lines and bands are: "mean ± s.e. over 30 seeds" ("over n = 2–3 seeds" when curves differ).
+
+    A curve's n is its most runs with a usable value at any step (as in the legend).
+    """
+    per_curve = curves.groupby(list(curve_keys), dropna=False)["n"].max()
+    counts = sorted(set(int(n) for n in per_curve if n > 0)) or [0]
+    if len(counts) > 1:
+        return f"mean ± s.e. over n = {counts[0]}–{counts[-1]} seeds"
+    if counts[0] == 1:
+        return "mean over 1 seed (one seed: no s.e. band)"
+    return f"mean ± s.e. over {counts[0]} seeds"
+
+
+def learning_curve_figure(
+    df: pd.DataFrame,
+    metric: str,
+    *,
+    title: str | None = None,
+    stage: str | None = "final",
+    chosen: pd.DataFrame | None = None,
+    scale: str | None = None,
+    sharey: str = "task",
+) -> Figure:
+    """The figure ``plot_experiment`` writes, as a matplotlib ``Figure`` (see there for the arguments)."""
+    with rc_context(_STYLE):
+        return _build_figure(df, metric, title=title, stage=stage, chosen=chosen, scale=scale, sharey=sharey)
+
+
+def _build_figure(df, metric, *, title, stage, chosen, scale, sharey) -> Figure:
     curves, panel_keys, line_order, styles = _curve_frame(df, metric, stage)
     panels = _panel_order(df, curves, panel_keys)
-    nrows, ncols = _grid_shape(panels, panel_keys)
+    nrows, ncols, cells = _layout(panels, panel_keys)
+    heading = [line for line in (title, band_caption(curves, [*panel_keys, "_line"]),
+                                 TINY_NOTE if scale == "tiny" else None) if line]
     width = 3.3 * ncols
-    fig = Figure(figsize=(width, 2.6 * nrows + 0.6), layout="constrained",
+    fig = Figure(figsize=(width, 2.6 * nrows + 0.5 + 0.2 * len(heading)), layout="constrained",
                  dpi=150 if len(panels) <= 12 else 100)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, ncols, squeeze=False)
-    for ax, panel in zip(axes.flat, panels):
-        mask = np.logical_and.reduce([curves[k] == v for k, v in zip(panel_keys, panel)])
-        _draw_panel(ax, curves[mask], line_order, styles)
-        name = _panel_title(panel[0], bool(panel[1]))
-        ax.set_title(name if len(panel) == 2 else f"{name}\n{panel[2]}")
-    for ax in axes.flat[len(panels):]:
+    grid = fig.subplots(nrows, ncols, squeeze=False)
+    axes = {panel: grid[cell] for panel, cell in zip(panels, cells)}
+    for ax in set(grid.flat) - set(axes.values()):
         ax.set_visible(False)
-    for ax in axes[-1, :]:
-        ax.set_xlabel("Environment steps")
-    for ax in axes[:, 0]:
-        ax.set_ylabel(metric_label(metric))
-    handles, labels = _legend_entries(axes, line_order)
+    _share_y(axes, sharey)
+    pairs = _chosen_pairs(chosen) if len(panel_keys) == 3 else {}
+    marked = _draw_panels(axes, curves, panel_keys, line_order, styles, pairs)
+    _label_axes(grid, metric)
+    handles, labels = _legend_entries(grid, line_order, styles)
+    if marked:
+        handles.append(Line2D([], [], linestyle="none", marker="*", markersize=11, color="0.6",
+                              markeredgecolor="black"))
+        labels.append(CHOSEN_LABEL)
     fig.legend(handles, labels, loc="outside lower center", frameon=False,
                ncol=_legend_columns(labels, width))
-    if title:
-        fig.suptitle(title)
+    fig.suptitle("\n".join(heading))
+    if scale == "tiny":  # a watermark too, so that the figure cannot be read as a result out of its context
+        fig.text(0.5, 0.5, SMOKE_TEST_MARK, transform=fig.transFigure, ha="center", va="center", rotation=20,
+                 fontsize=40, color="tab:red", alpha=0.15, zorder=10)
     return fig
+
+
+def _draw_panels(axes: dict, curves: pd.DataFrame, panel_keys: list, line_order: list, styles: dict,
+                 pairs: dict) -> bool:
+    """Every panel's curves and title, and the chosen pairs' marks; whether any pair was marked."""
+    marked = False
+    for panel, ax in axes.items():
+        panel_curves = curves[np.logical_and.reduce([curves[k] == v for k, v in zip(panel_keys, panel)])]
+        _draw_panel(ax, panel_curves, line_order, styles)
+        if pairs:
+            marked |= _mark_chosen(ax, panel_curves, pairs.get((str(panel[0]), bool(panel[1]), str(panel[2]))))
+        name = _panel_title(panel[0], bool(panel[1]))
+        ax.set_title(name if len(panel) == 2 else f"{name}\n{panel[2]}")
+    return marked
 
 
 def _legend_columns(labels: list, width_in: float) -> int:
@@ -353,13 +496,11 @@ def _legend_columns(labels: list, width_in: float) -> int:
     return max(1, min(len(labels), int(width_in // entry_in)))
 
 
-def _legend_entries(axes, line_order: list):
-    by_label = {}
-    for ax in axes.flat:
-        for handle, label in zip(*ax.get_legend_handles_labels()):
-            by_label.setdefault(label, handle)
-    labels = [label for label in line_order if label in by_label]
-    return [by_label[label] for label in labels], labels
+def _legend_entries(axes, line_order: list, styles: dict):
+    """A plain line per label drawn in the panels (not the panels' own, which may be a bold chosen curve)."""
+    drawn = {label for ax in axes.flat for label in ax.get_legend_handles_labels()[1]}
+    labels = [label for label in line_order if label in drawn]
+    return [Line2D([], [], color=styles[label][0], linestyle=styles[label][1]) for label in labels], labels
 
 
 def _save_atomic(fig: Figure, out_path: Path) -> None:
@@ -386,20 +527,29 @@ def plot_experiment(
     *,
     title: str | None = None,
     stage: str | None = "final",
+    chosen: pd.DataFrame | None = None,
+    scale: str | None = None,
+    sharey: str = "task",
 ) -> Path:
     """Draw the learning curves of one experiment and write them as a PNG.
 
     One panel per (task, flip) — titled "halfcheetah" or "halfcheetah
     (flipped)" — with one line per config: the mean over runs of ``metric``
     and a shaded ± standard-error band (see ``learning_curves``), against
-    environment steps. One legend, shared, below the panels. For
-    ``stage="search"`` the panels are (task, flip, config) and the lines the
-    learning-rate combinations. The file is written atomically; returns its
-    path.
+    environment steps; in a grid of at most 3 columns. One legend, shared,
+    below the panels; the heading gives ``title``, what the bands are ("mean ±
+    s.e. over 30 seeds") and, at ``scale="tiny"``, that the figure is a smoke
+    test (a watermark says so too). Panels of one task share a y-range
+    (``sharey="figure"``: all panels do). For ``stage="search"`` the panels
+    are (task, flip, config), a row (or rows) per (task, flip), and the lines
+    the learning-rate combinations; the pair ``chosen`` (a ``chosen_lr.csv``
+    table: task, config, flip, lr_actor, critic_lr_ratio) picked for a panel
+    is drawn bold with a star at its last point. The file is written
+    atomically; returns its path.
     """
     out_path = Path(out_path)
     with rc_context(_STYLE):
-        fig = _build_figure(df, metric, title, stage)
+        fig = _build_figure(df, metric, title=title, stage=stage, chosen=chosen, scale=scale, sharey=sharey)
         _save_atomic(fig, out_path)
     return out_path
 
@@ -429,8 +579,9 @@ def plot_dir(results_dir: str | os.PathLike, *, force: bool = False) -> list[Pat
     """Write the figures of a results directory into ``results_dir/plots/``.
 
     ``<experiment>.png``: the final stage; ``<experiment>-search.png``: the
-    learning-rate search, if the table has one. The metric and the title come
-    from ``config.json``. Refuses to overwrite an existing PNG unless
+    learning-rate search, if the table has one, with the pairs of
+    ``chosen_lr.csv`` (if present) marked. The metric, the title and the scale
+    come from ``config.json``. Refuses to overwrite an existing PNG unless
     ``force`` (checked for every target before anything is written).
     """
     results_dir = Path(results_dir)
@@ -454,5 +605,8 @@ def plot_dir(results_dir: str | os.PathLike, *, force: bool = False) -> list[Pat
     for path, _, _ in targets:
         if path.exists() and not force:
             raise FileExistsError(f"{path} exists; pass --force (force=True) to overwrite it")
-    return [plot_experiment(df, metric, path, title=name, stage=stage)
+    chosen_path = results_dir / "chosen_lr.csv"
+    chosen = pd.read_csv(chosen_path) if chosen_path.is_file() else None
+    return [plot_experiment(df, metric, path, title=name, stage=stage, scale=config.get("scale"),
+                            chosen=chosen if stage == "search" else None)
             for path, stage, name in targets]

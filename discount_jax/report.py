@@ -1183,7 +1183,8 @@ def draw_figures(report: Report, directory: Path) -> list[tuple[Path, str]]:
             continue
         name = _figure_name(source.name, names)
         title = source.config.get("title") or source.config.get("experiment") or source.name
-        path = plots.plot_experiment(source.table, metric, directory / f"{name}.png", title=title, stage="final")
+        path = plots.plot_experiment(source.table, metric, directory / f"{name}.png", title=title, stage="final",
+                                     scale=source.config.get("scale"))
         drawn.append((path, figure_caption(source, metric)))
     if report.mrp is not None:
         from discount_jax import mrp

@@ -196,3 +196,165 @@ def test_format_steps():
     steps = (0, 500, 5_000, 500_000, 1_000_000, 1_250_000, 2_500_000)
     assert [plots.format_steps(x) for x in steps] == [
         "0", "500", "5k", "0.5M", "1.0M", "1.25M", "2.5M"]
+
+
+# --------------------------------------------------------------------------
+# The figures: inspected as matplotlib objects (learning_curve_figure), not rendered
+# --------------------------------------------------------------------------
+
+SIX_TASKS = ["halfcheetah", "walker2d", "hopper", "ant", "humanoid", "humanoidstandup"]
+
+
+def six_task_table():
+    """The final stage of CONFIGS on six tasks (task k's values: halfcheetah's × (k + 1))."""
+    one = pd.DataFrame([row("halfcheetah", False, c, "final", s, i)
+                        for c in CONFIGS for s in SEEDS for i in ITERATIONS])
+    return pd.concat([one.assign(task=t, episode_return=one.episode_return * (k + 1))
+                      for k, t in enumerate(SIX_TASKS)], ignore_index=True)
+
+
+def search_with_distinct_pairs(table):
+    """The fixture's search rows, with a known offset per learning-rate pair: 1e5 α_A + 7 β."""
+    search = table[table.stage == "search"].copy()
+    search["episode_return"] += 1e5 * search.lr_actor + 7.0 * search.critic_lr_ratio
+    return search
+
+
+def visible_axes(fig):
+    return [ax for ax in fig.axes if ax.get_visible()]
+
+
+def panel(fig, title):
+    (ax,) = [ax for ax in visible_axes(fig) if ax.get_title() == title]
+    return ax
+
+
+def grid_shape(fig):
+    return visible_axes(fig)[0].get_subplotspec().get_gridspec().get_geometry()
+
+
+def test_the_panels_of_one_task_share_a_y_range(table):
+    fig = plots.learning_curve_figure(table, "episode_return")
+    original, flipped, ant = (panel(fig, t) for t in ("halfcheetah", "halfcheetah (flipped)", "ant"))
+    assert original.get_ylim() == flipped.get_ylim()
+    low, high = original.get_ylim()  # the shared range holds both panels' curves (halfcheetah's ~0, flipped's ~1000)
+    assert low < base_value("halfcheetah", False, CONFIGS[0]) and high > base_value("halfcheetah", True, CONFIGS[1])
+    assert ant.get_ylim() != original.get_ylim()  # another task: its own range (returns differ in scale)
+    fig = plots.learning_curve_figure(table, "episode_return", sharey="figure")
+    assert len({ax.get_ylim() for ax in visible_axes(fig)}) == 1
+    with pytest.raises(ValueError, match="sharey"):
+        plots.learning_curve_figure(table, "episode_return", sharey="row")
+
+
+def test_the_search_panels_of_one_task_share_a_y_range(table):
+    fig = plots.learning_curve_figure(search_with_distinct_pairs(table), "episode_return", stage="search")
+    for task in ("halfcheetah", "ant"):
+        limits = {ax.get_ylim() for ax in visible_axes(fig) if ax.get_title().startswith(task)}
+        assert len(limits) == 1, task
+    assert panel(fig, f"ant\n{CONFIGS[0]}").get_ylim() != panel(fig, f"halfcheetah\n{CONFIGS[0]}").get_ylim()
+
+
+def test_every_row_has_its_y_label_and_every_column_its_x_label():
+    fig = plots.learning_curve_figure(six_task_table(), "episode_return")
+    assert grid_shape(fig) == (2, 3)
+    label = plots.metric_label("episode_return")
+    for ax in visible_axes(fig):
+        first_in_row = ax.get_subplotspec().colspan.start == 0
+        assert ax.get_ylabel() == (label if first_in_row else ""), ax.get_title()
+    assert [ax.get_title() for ax in visible_axes(fig) if ax.get_ylabel()] == ["halfcheetah", "ant"]
+    # Five panels in 2 × 3: the third column's x label is on its only panel, in the first row.
+    fig = plots.learning_curve_figure(six_task_table().query("task != 'humanoidstandup'"), "episode_return")
+    labelled = [ax.get_title() for ax in visible_axes(fig) if ax.get_xlabel() == "Environment steps"]
+    assert labelled == ["hopper", "ant", "humanoid"]
+
+
+def test_six_tasks_make_a_grid_of_two_rows_and_three_columns():
+    fig = plots.learning_curve_figure(six_task_table(), "episode_return")
+    assert grid_shape(fig) == (2, 3)
+    assert [ax.get_title() for ax in visible_axes(fig)] == SIX_TASKS  # row by row, in the table's order
+    width, height = fig.get_size_inches()
+    assert width <= 10 and height < width
+
+
+def test_the_search_figure_wraps_a_task_s_configurations_into_rows_of_three(table):
+    """Five configurations on one task (the tiny sweep's shape): 2 rows × 3, not a 1 × 5 strip."""
+    search = table[(table.stage == "search") & (table.task == "ant") & (table.config == CONFIGS[0])]
+    five = pd.concat([search.assign(config=f"PPO γC={g}") for g in (0.95, 0.97, 0.99, 0.995, 1)],
+                     ignore_index=True)
+    fig = plots.learning_curve_figure(five, "episode_return", stage="search")
+    assert grid_shape(fig) == (2, 3) and len(visible_axes(fig)) == 5
+    # With several (task, flip), each starts a row: the fixture's three, two configurations each -> 3 × 2.
+    assert grid_shape(plots.learning_curve_figure(table, "episode_return", stage="search")) == (3, 2)
+
+
+def chosen_table():
+    """A chosen pair per (task, flip, config) of the fixture, all four pairs used, one panel without a choice."""
+    pairs = [(1.5e-4, 1.0), (1.5e-4, 3.0), (3e-4, 1.0), (3e-4, 3.0), (3e-4, 3.0)]
+    panels = [(t, f, c) for t, f in VARIANTS for c in CONFIGS][:len(pairs)]  # ant's second config: no choice
+    return pd.DataFrame([dict(task=t, config=c, flip=f, lr_actor=lr, critic_lr_ratio=beta, search_episode_return=0.0)
+                         for (t, f, c), (lr, beta) in zip(panels, pairs)])
+
+
+def test_the_chosen_pair_is_starred_at_its_last_point_and_drawn_bold(table):
+    chosen = chosen_table()
+    fig = plots.learning_curve_figure(search_with_distinct_pairs(table), "episode_return", stage="search",
+                                      chosen=chosen)
+    last_steps = len(ITERATIONS) * STEPS_PER_ITERATION
+    for r in chosen.itertuples():
+        ax = panel(fig, f"{plots._panel_title(r.task, r.flip)}\n{r.config}")
+        (star,) = [line for line in ax.lines if line.get_marker() == "*"]
+        # Last iteration, search seeds 100-102 (mean 101), the pair's offset.
+        expected = (base_value(r.task, r.flip, r.config) + 10.0 * ITERATIONS[-1] + 101.0
+                    + 1e5 * r.lr_actor + 7.0 * r.critic_lr_ratio)
+        assert star.get_xdata()[0] == last_steps
+        assert star.get_ydata()[0] == pytest.approx(expected)
+        (bold,) = [line for line in ax.lines if line.get_linewidth() > 2 and line.get_marker() != "*"]
+        assert bold.get_label() == plots._search_label(r.lr_actor, r.critic_lr_ratio)
+    unchosen = panel(fig, f"ant\n{CONFIGS[1]}")
+    assert not [line for line in unchosen.lines if line.get_marker() == "*"]
+    assert plots.CHOSEN_LABEL in [t.get_text() for t in fig.legends[0].get_texts()]
+    # Without a chosen table (or in the final figure) nothing is starred.
+    for fig in (plots.learning_curve_figure(table, "episode_return", stage="search"),
+                plots.learning_curve_figure(table, "episode_return", chosen=chosen)):
+        assert not [line for ax in fig.axes for line in ax.lines if line.get_marker() == "*"]
+        assert plots.CHOSEN_LABEL not in [t.get_text() for t in fig.legends[0].get_texts()]
+    with pytest.raises(ValueError, match="critic_lr_ratio"):
+        plots.learning_curve_figure(table, "episode_return", stage="search",
+                                    chosen=chosen.drop(columns="critic_lr_ratio"))
+
+
+def test_every_figure_says_its_band_is_the_mean_and_se_over_n_seeds(table):
+    fig = plots.learning_curve_figure(table, "episode_return", title="Toy")
+    assert fig.get_suptitle().splitlines() == ["Toy", "mean ± s.e. over 3 seeds"]
+    search = plots.learning_curve_figure(table, "episode_return", stage="search")
+    assert search.get_suptitle() == "mean ± s.e. over 3 seeds"
+    # One configuration with two seeds only: the counts differ between curves.
+    fewer = table[~((table.config == CONFIGS[1]) & (table.seed == 2))]
+    assert plots.learning_curve_figure(fewer, "episode_return").get_suptitle() == "mean ± s.e. over n = 2–3 seeds"
+    one = table[table.seed == 0]
+    assert plots.learning_curve_figure(one, "episode_return").get_suptitle().startswith("mean over 1 seed")
+
+
+def test_a_tiny_scale_figure_says_it_is_a_smoke_test(table):
+    def notes(fig):
+        return [fig.get_suptitle(), *(t.get_text() for t in fig.texts)]
+
+    for stage in ("final", "search"):
+        tiny = notes(plots.learning_curve_figure(table, "episode_return", stage=stage, scale="tiny"))
+        assert plots.TINY_NOTE in tiny[0].splitlines() and plots.SMOKE_TEST_MARK in tiny
+        for scale in (None, "gpu-small"):
+            other = notes(plots.learning_curve_figure(table, "episode_return", stage=stage, scale=scale))
+            assert not any("smoke" in text.lower() for text in other), scale
+
+
+def test_plot_dir_passes_the_scale_and_the_chosen_pairs(tmp_path, table, monkeypatch):
+    results = write_results(tmp_path / "results", table)
+    config = json.loads((results / "config.json").read_text())
+    (results / "config.json").write_text(json.dumps({**config, "scale": "tiny"}))
+    chosen_table().to_csv(results / "chosen_lr.csv", index=False)
+    calls = {}
+    monkeypatch.setattr(plots, "plot_experiment", lambda df, metric, path, **kw: calls.setdefault(kw["stage"], kw))
+    plots.plot_dir(results)
+    assert calls["final"]["scale"] == calls["search"]["scale"] == "tiny"
+    assert calls["final"]["chosen"] is None
+    pd.testing.assert_frame_equal(calls["search"]["chosen"], chosen_table())
