@@ -55,6 +55,7 @@ import contextlib
 import dataclasses
 import functools
 import io
+import json
 import math
 import os
 import sys
@@ -489,12 +490,44 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="our KL gate (default the paper's PPO's 1.5 x 0.01; e.g. 1e9 turns it off)")
     ap.add_argument("--backend", default="mjx")
     ap.add_argument("--force", action="store_true", help="overwrite a task's earlier results in --out")
+    ap.add_argument("--merge", nargs="+", type=Path, default=None, metavar="DIR",
+                    help="merge the results of earlier calls (each DIR/TASK.json) into --out, and redraw")  # fmt: skip
     return ap.parse_args(argv)
+
+
+def merge_runs(task: str, sources: list[Path], out: Path, force: bool = False) -> Path:
+    """One task's results from several calls of this script (e.g. each Brax seed in its own process on one GPU)
+    as one: `out/TASK.json` (every source's header and trainer timings, all eval points), `TASK.csv`, `TASK.png`."""
+    loaded = [json.loads((Path(s) / f"{task}.json").read_text()) for s in sources]
+    if (out / f"{task}.json").exists() and not force:
+        raise FileExistsError(f"{out / (task + '.json')} exists; pass --force to overwrite it")
+    records = [r for d in loaded for r in d["records"]]
+    keys = {(r["trainer"], r["seed"], r["steps"]) for r in records}
+    if len(keys) != len(records):
+        raise ValueError(f"the sources {sources} hold the same (trainer, seed, steps) point twice")
+    plan = loaded[0]["plan"]
+    shapes = bench.BraxConfig(**{k: plan["shapes"][k] for k in ("num_envs", "unroll_length", "batch_size",
+                                                                 "num_minibatches", "updates_per_batch")})  # fmt: skip
+    merged_plan = Plan(task=task, shapes=shapes, steps=plan["steps"], seeds=tuple(sorted({r["seed"] for r in records})),
+                       num_evals=plan["num_evals"], eval_envs=plan["eval_envs"], eval_steps=plan["eval_steps"],
+                       entropy_cost=plan["entropy_cost"])  # fmt: skip
+    results.atomic_write_json(out / f"{task}.json", {"task": task, "merged_from": [str(s) for s in sources],
+                              "sources": [{k: v for k, v in d.items() if k != "records"} for d in loaded],
+                              "records": records})  # fmt: skip
+    table = pd.DataFrame(records)
+    results.atomic_write_table(out / f"{task}.csv", table.reindex(columns=CSV_COLUMNS))
+    results.atomic_write_bytes(out / f"{task}.png", render_png(records, merged_plan))
+    return out / f"{task}.json"
 
 
 def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     args = parse_args(argv)
+    if args.merge:
+        args.out.mkdir(parents=True, exist_ok=True)
+        for task in args.task.split(","):
+            print(f"wrote {merge_runs(task.strip(), args.merge, args.out, force=args.force)}")
+        return 0
     deadline_at = start + args.deadline
     trainers = tuple(t.strip() for t in args.trainers.split(",") if t.strip())
     if not trainers or any(t not in TRAINERS for t in trainers):
