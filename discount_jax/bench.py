@@ -44,8 +44,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from discount_jax import cli
 from discount_jax import config as cfg
-from discount_jax import envs, experiment as exp_mod, linesearch, merge, resets, results, sweep
-from discount_jax.sweep import static_for
+from discount_jax import envs, experiment as exp_mod, linesearch, merge, resets, results
+from discount_jax.plan import STAGES, plan_stage, static_for
 from discount_jax.train import make_trainer
 
 PAPER_ROLLOUT, PAPER_MINIBATCHES, PAPER_EPOCHS = 2048, 32, 10
@@ -561,11 +561,11 @@ def merged_programs(scale_name: str) -> list[dict[str, Any]]:
     programs = []
     for task in dict.fromkeys(t for e in experiments.values() for t in e.tasks_at(scale_name)):
         members = [e for e in experiments.values() if task in e.tasks_at(scale_name)]
-        for stage in sweep.STAGES:
+        for stage in STAGES:
             plans = {}
             for e in members:
                 lr = {(c.label, f): scale.lr_grid[0] for c in e.configs for f in e.flips}  # one stand-in choice
-                plans[e.name] = sweep.plan_stage(e, scale, task, stage, None if stage == "search" else lr)
+                plans[e.name] = plan_stage(e, scale, task, stage, None if stage == "search" else lr)
             for group in merge.by_shapes(plans).values():
                 by_selection: dict[str, dict] = {}
                 for name, plan in group.items():

@@ -291,11 +291,11 @@ def interrupted_line(args: argparse.Namespace, argv: list[str], stop: interrupts
     during = f" during {stop.where}" if stop.where else ""
     head = f"interrupted by {stop.signal_name}{during}"
     if args.command == "sweep":
-        from discount_jax import sweep
+        from discount_jax import checkpoints
 
         again = [a for a in argv if a != "--force"]
         again = again if "--resume" in again else [*again, "--resume"]
-        return f"{head}; {sweep.describe_progress(args.out)}; continue with: {shlex.join(['discount-jax', *again])}"
+        return f"{head}; {checkpoints.describe_progress(args.out)}; continue with: {shlex.join(['discount-jax', *again])}"
     if args.command == "train":
         kept = "nothing was written (train keeps no checkpoint)"
     else:

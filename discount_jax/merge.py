@@ -16,16 +16,14 @@ and unflipped plans share a program (the merged one allows the flip if any membe
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING, Mapping
+from typing import Mapping
 
 import jax
 import numpy as np
 import pandas as pd
 
 from discount_jax import config as cfg
-
-if TYPE_CHECKING:
-    from discount_jax.sweep import StagePlan
+from discount_jax.plan import StagePlan
 
 RUN_COLUMNS = ("run", "config", "flip", "seed", "lr_actor", "critic_lr_ratio")  # a plan's `runs` columns
 
@@ -88,7 +86,7 @@ def merge_plans(plans: Mapping[str, StagePlan]) -> tuple[StagePlan, dict[str, np
 def split_table(table: pd.DataFrame, runs: pd.DataFrame, where: np.ndarray) -> pd.DataFrame:
     """The rows of a merged stage table for one plan's runs, relabelled with that plan's `runs`.
 
-    `table` has one row per (merged run, iteration), run-major (`sweep.stage_table`).
+    `table` has one row per (merged run, iteration), run-major (`plan.stage_table`).
     """
     n_iter = int(table.iteration.max())
     rows = (np.asarray(where)[:, None] * n_iter + np.arange(n_iter)).reshape(-1)

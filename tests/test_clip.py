@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import discount_jax as dj
-from discount_jax import bench, cli, networks, sweep
+from discount_jax import bench, cli, networks, resume
 from discount_jax import experiment as exp_mod
 from discount_jax.train import make_trainer
 
@@ -110,7 +110,7 @@ def _marker(tmp_path, clip_actions):
     experiment = exp_mod.load_experiment("ppo-gamma")
     scale = exp_mod.SCALES["tiny"] if clip_actions is None else exp_mod.with_options(
         exp_mod.SCALES["tiny"], clip_actions=clip_actions)  # fmt: skip
-    identity = sweep._identity([experiment], "tiny", scale)
+    identity = resume.identity([experiment], "tiny", scale)
     if clip_actions is None:
         del identity["scale_values"]["clip_actions"]
     out = tmp_path / "sweep"
@@ -123,13 +123,13 @@ def _marker(tmp_path, clip_actions):
                                                (True, False, "clipped")])  # fmt: skip
 def test_a_sweep_refuses_to_resume_across_a_change_of_the_clip(tmp_path, before, now, hint):
     experiment, out = _marker(tmp_path, before)
-    identity = sweep._identity([experiment], "tiny", exp_mod.with_options(exp_mod.SCALES["tiny"], clip_actions=now))
+    identity = resume.identity([experiment], "tiny", exp_mod.with_options(exp_mod.SCALES["tiny"], clip_actions=now))
     with pytest.raises(ValueError, match=f"differs in clip_actions.*its runs {hint} actions.*different runs"):
-        sweep._prepare(out, identity, resume=True, force=False)
+        resume.prepare(out, identity, resume=True, force=False)
 
 
 def test_a_sweep_resumes_under_the_same_clip(tmp_path):
     experiment, out = _marker(tmp_path, False)
-    identity = sweep._identity([experiment], "tiny", exp_mod.with_options(exp_mod.SCALES["tiny"], clip_actions=False))
-    sweep._prepare(out, identity, resume=True, force=False)  # no error
+    identity = resume.identity([experiment], "tiny", exp_mod.with_options(exp_mod.SCALES["tiny"], clip_actions=False))
+    resume.prepare(out, identity, resume=True, force=False)  # no error
     assert json.loads((out / "sweep.json").read_text())["scale_values"]["clip_actions"] is False

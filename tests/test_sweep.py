@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from discount_jax import cli, envs, experiment as E, merge, sweep
+from discount_jax import checkpoints, cli, envs, experiment as E, merge, plan, programs, resume, runner, selection, sweep
 
 EXPERIMENT_FILE = textwrap.dedent(
     """
@@ -85,11 +85,11 @@ def test_sweep_runs_search_then_final_with_the_chosen_learning_rates(full_sweep)
 def test_killed_sweep_resumes_to_identical_results(full_sweep, tmp_path):
     experiment, full_out, _ = full_sweep
     out = tmp_path / "killed"
-    with pytest.raises(sweep.SweepInterrupted):
+    with pytest.raises(runner.SweepInterrupted):
         sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, stop_after=("probe-search", 2))
     with pytest.raises(FileExistsError, match="--resume"):
         sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False)
-    with pytest.raises(sweep.SweepInterrupted):  # killed again, now inside the final stage
+    with pytest.raises(runner.SweepInterrupted):  # killed again, now inside the final stage
         sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, resume=True, stop_after=("probe-final", 1))
     assert (out / "stages" / "probe-search.csv").exists() and not (out / "results.csv").exists()
     sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, resume=True)
@@ -107,7 +107,7 @@ def test_an_unreadable_checkpoint_is_refused_before_compiling_and_the_previous_o
 ):
     experiment, full_out, _ = full_sweep
     out = tmp_path / "corrupt"
-    with pytest.raises(sweep.SweepInterrupted):  # checkpoints after chunks 1, 2 and 3; the two latest are kept
+    with pytest.raises(runner.SweepInterrupted):  # checkpoints after chunks 1, 2 and 3; the two latest are kept
         sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, stop_after=("probe-search", 3))
     stage = out / "checkpoints" / "probe-search"
     assert sorted(p.name for p in stage.iterdir() if p.name.isdigit()) == ["2", "3"]
@@ -118,8 +118,8 @@ def test_an_unreadable_checkpoint_is_refused_before_compiling_and_the_previous_o
     def no_compile(*args, **kwargs):
         raise AssertionError("compiled before the checkpoint was checked")
 
-    monkeypatch.setattr(sweep, "_program", no_compile)
-    with pytest.raises(sweep.CheckpointError) as refused:
+    monkeypatch.setattr(programs, "program", no_compile)
+    with pytest.raises(checkpoints.CheckpointError) as refused:
         sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
     message = str(refused.value)
     assert "stage probe-search" in message and str(stage / "3") in message
@@ -141,16 +141,16 @@ def test_an_unreadable_checkpoint_is_refused_before_compiling_and_the_previous_o
 def test_a_resume_says_what_it_reuses_and_where_it_continues(full_sweep, tmp_path, capsys):
     experiment, _, _ = full_sweep
     out = tmp_path / "said"
-    with pytest.raises(sweep.SweepInterrupted):
+    with pytest.raises(runner.SweepInterrupted):
         sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, stop_after=("probe-final", 2))
-    assert sweep.describe_progress(out) == (f"safe in {out}: finished stages: probe-search; checkpoints: "
+    assert checkpoints.describe_progress(out) == (f"safe in {out}: finished stages: probe-search; checkpoints: "
                                             "probe-final up to chunk 2")  # fmt: skip
     capsys.readouterr()
     sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
     said = capsys.readouterr().out.splitlines()
     assert f"probe-search: done, read from {out / 'stages' / 'probe-search.csv'}" in said
     assert "probe-final: resuming at chunk 3 of 4 (its checkpoint after chunk 2)" in said
-    assert sweep.describe_progress(tmp_path / "none") == f"nothing finished or checkpointed yet in {tmp_path / 'none'}"
+    assert checkpoints.describe_progress(tmp_path / "none") == f"nothing finished or checkpointed yet in {tmp_path / 'none'}"
 
 
 def test_sharded_over_four_host_devices_equals_one_device(full_sweep, experiment_file, tmp_path):
@@ -215,7 +215,7 @@ def test_merged_sweep_runs_shared_runs_once_and_gives_each_experiment_its_own_re
     with pytest.raises(FileExistsError, match="--resume"):
         sweep.run_sweeps([discounted, again], "tiny", out, scale=SCALE, progress=False, plot=False)
     killed = tmp_path / "killed"
-    with pytest.raises(sweep.SweepInterrupted):  # a merged program is named by its shapes
+    with pytest.raises(runner.SweepInterrupted):  # a merged program is named by its shapes
         sweep.run_sweeps([discounted, again], "tiny", killed, scale=SCALE, progress=False, plot=False,
                          stop_after=("probe-final-h0-n0-flip", 1))  # fmt: skip
     sweep.run_sweeps([discounted, again], "tiny", killed, scale=SCALE, progress=False, plot=False, resume=True)
@@ -236,7 +236,7 @@ def test_merged_sweep_runs_shared_runs_once_and_gives_each_experiment_its_own_re
 def test_merge_plans_groups_the_paper_by_shapes_and_keeps_each_shared_run_once():
     paper = E.SCALES["paper"]
     names = ["ppo-gamma", "td-vs-mc", "ppo-td-gamma", "aux", "aux-episode-length", "td-ex-1"]
-    plans = {n: sweep.plan_stage(E.load_experiment(n), paper, "ant", "search") for n in names}
+    plans = {n: plan.plan_stage(E.load_experiment(n), paper, "ant", "search") for n in names}
     groups = merge.by_shapes(plans)
     # The flip is a traced hyper-parameter, not a shape: aux's flipped runs share ppo-gamma's program.
     assert [sorted(g) for g in groups.values()] == [
@@ -280,7 +280,7 @@ def test_learning_rate_choice_ignores_diverged_runs():
     for lr, score, diverged in [(1e-3, 5.0, False), (1e-3, 7.0, False), (2e-3, 100.0, True), (2e-3, 1.0, False)]:
         rows.append(dict(config="c", flip=False, lr_actor=lr, critic_lr_ratio=3.0, iteration=4,
                          selection_return=score, diverged=diverged))  # fmt: skip
-    chosen = sweep.choose_learning_rates(pd.DataFrame(rows), "selection_return")
+    chosen = selection.choose_learning_rates(pd.DataFrame(rows), "selection_return")
     assert chosen.lr_actor.tolist() == [1e-3] and chosen.search_selection_return.tolist() == [6.0]
 
 
@@ -296,11 +296,11 @@ def test_every_paper_experiment_is_defined_and_valid():
         experiment = E.load_experiment(name)
         for scale in E.SCALES:
             for task in experiment.tasks_at(scale):
-                static = sweep.static_for(experiment, E.SCALES[scale], task)
+                static = plan.static_for(experiment, E.SCALES[scale], task)
                 assert static.num_iterations >= 1
-    fhtd = sweep.static_for(E.load_experiment("fhtd-p2"), E.SCALES["paper"], "ant")
+    fhtd = plan.static_for(E.load_experiment("fhtd-p2"), E.SCALES["paper"], "ant")
     assert fhtd.h_max == 1024 and fhtd.num_iterations == 977  # 977 * 2048 = 2,000,896 >= 2e6 steps
-    assert sweep.static_for(E.load_experiment("td-ex-1"), E.SCALES["paper"], "ant").n_max == 4
+    assert plan.static_for(E.load_experiment("td-ex-1"), E.SCALES["paper"], "ant").n_max == 4
     with pytest.raises(ValueError, match="unknown experiment 'nope'"):
         E.load_experiment("nope")
     with pytest.raises(ValueError, match="unknown scale 'huge'"):
@@ -310,12 +310,12 @@ def test_every_paper_experiment_is_defined_and_valid():
 def test_opt_in_protocol_and_physics_options_keep_the_transitions_per_iteration():
     paper = E.SCALES["paper"]
     scale = E.with_options(paper, envs_per_run=8, mjx_solver=(4, 4), mjx_linesearch_chunk=8)
-    static = sweep.static_for(E.load_experiment("ppo-gamma"), scale, "halfcheetah")
+    static = plan.static_for(E.load_experiment("ppo-gamma"), scale, "halfcheetah")
     assert (static.num_envs, static.rollout_length, static.batch_size) == (8, 256, 2048)
     assert static.num_iterations == 977 and static.mjx_solver == (4, 4) and static.minibatch_size == 64
     assert static.mjx_linesearch_chunk == 8
     assert E.with_options(paper) == paper  # both off by default
-    assert hash(sweep.static_for(E.load_experiment("ppo-gamma"), E.with_options(paper, mjx_solver=[4, 4]), "ant"))
+    assert hash(plan.static_for(E.load_experiment("ppo-gamma"), E.with_options(paper, mjx_solver=[4, 4]), "ant"))
     with pytest.raises(ValueError, match="must divide the rollout length 2048"):
         E.with_options(paper, envs_per_run=3)
     with pytest.raises(ValueError, match="envs_per_run must be an integer >= 1"):
@@ -326,12 +326,12 @@ def test_checkpoints_round_trip_zero_size_leaves(tmp_path):
     # MJX states hold zero-size arrays (e.g. `act`), which orbax refuses to save.
     payload = {"state": {"w": np.arange(6, dtype=np.float32).reshape(2, 3), "act": np.zeros((2, 0), np.float32)},
                "metrics": {"episode_return": np.array([[1.0, np.nan]])}}  # fmt: skip
-    checkpoints = sweep._Checkpoints(tmp_path / "ckpt")
-    checkpoints.save(3, payload)
+    saved = checkpoints.Checkpoints(tmp_path / "ckpt")
+    saved.save(3, payload)
     template = jax.tree.map(np.zeros_like, payload)
-    restored = checkpoints.restore(checkpoints.latest(), template)
-    checkpoints.close()
-    assert checkpoints.latest() == 3 and restored["state"]["act"].shape == (2, 0)
+    restored = saved.restore(saved.latest(), template)
+    saved.close()
+    assert saved.latest() == 3 and restored["state"]["act"].shape == (2, 0)
     np.testing.assert_array_equal(restored["state"]["w"], payload["state"]["w"])
     np.testing.assert_array_equal(restored["metrics"]["episode_return"], payload["metrics"]["episode_return"])
 
@@ -350,45 +350,45 @@ def test_resume_accepts_a_sweep_begun_before_an_option_existed_and_names_what_di
     older = json.loads(json.dumps(identity))
     del older["scale_values"]["mjx_solver"]  # written before the option existed: its default
     (tmp_path / "sweep.json").write_text(json.dumps(older))
-    sweep._prepare(tmp_path, identity, resume=True, force=False)
+    resume.prepare(tmp_path, identity, resume=True, force=False)
     assert json.loads((tmp_path / "sweep.json").read_text()) == json.loads(json.dumps(identity))
     # The line-search chunk computes the same values: a sweep may resume with another.
     same = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, mjx_linesearch_chunk=0))}
-    sweep._prepare(tmp_path, same, resume=True, force=False)
+    resume.prepare(tmp_path, same, resume=True, force=False)
     changed = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, mjx_solver=(4, 4)))}
     with pytest.raises(ValueError, match="differs in mjx_solver"):
-        sweep._prepare(tmp_path, changed, resume=True, force=False)
+        resume.prepare(tmp_path, changed, resume=True, force=False)
     with pytest.raises(ValueError, match="differs in experiment"):
-        sweep._prepare(tmp_path, {**identity, "experiment": "aux"}, resume=True, force=False)
+        resume.prepare(tmp_path, {**identity, "experiment": "aux"}, resume=True, force=False)
     # A start pool gives the same values but another env state (its checkpoints differ): no resume across it.
     pooled = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, start_pool=8))}
     with pytest.raises(ValueError, match="differs in start_pool"):
-        sweep._prepare(tmp_path, pooled, resume=True, force=False)
+        resume.prepare(tmp_path, pooled, resume=True, force=False)
     # A marker from before the pool became the default (start_pool absent: it had none) resumes with
     # --start-pool 0 only; the default (None, 8 on the MuJoCo tasks) is refused.
     no_pool = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, start_pool=0))}
     before = json.loads(json.dumps(no_pool))
     del before["scale_values"]["start_pool"]
     (tmp_path / "sweep.json").write_text(json.dumps(before))
-    sweep._prepare(tmp_path, no_pool, resume=True, force=False)
+    resume.prepare(tmp_path, no_pool, resume=True, force=False)
     (tmp_path / "sweep.json").write_text(json.dumps(before))
     with pytest.raises(ValueError, match="differs in start_pool"):
-        sweep._prepare(tmp_path, identity, resume=True, force=False)
+        resume.prepare(tmp_path, identity, resume=True, force=False)
     # The identity holds the pool as it resolves for the sweep's tasks (halfcheetah at tiny): the default
     # and an explicit --start-pool 8 are the same sweep, --start-pool 0 is another.
     ppo_gamma = [E.load_experiment("ppo-gamma")]
-    default, eight, none = (sweep._identity(ppo_gamma, "tiny", E.with_options(tiny, start_pool=p)) for p in (None, 8, 0))
+    default, eight, none = (resume.identity(ppo_gamma, "tiny", E.with_options(tiny, start_pool=p)) for p in (None, 8, 0))
     assert default == eight and default["scale_values"]["start_pool"] == 8 and none["scale_values"]["start_pool"] == 0
     (tmp_path / "sweep.json").write_text(json.dumps(default))
-    sweep._prepare(tmp_path, eight, resume=True, force=False)
+    resume.prepare(tmp_path, eight, resume=True, force=False)
     with pytest.raises(ValueError, match="differs in start_pool"):
-        sweep._prepare(tmp_path, none, resume=True, force=False)
+        resume.prepare(tmp_path, none, resume=True, force=False)
     # A sweep begun when start states were drawn otherwise has other values (and checkpoints): it cannot resume.
-    now = sweep._identity(ppo_gamma, "tiny", tiny)
+    now = resume.identity(ppo_gamma, "tiny", tiny)
     assert now["env_starts"] == envs.START_SCHEME
     (tmp_path / "sweep.json").write_text(json.dumps({k: v for k, v in now.items() if k != "env_starts"}))
     with pytest.raises(ValueError, match="differs in env_starts"):
-        sweep._prepare(tmp_path, now, resume=True, force=False)
+        resume.prepare(tmp_path, now, resume=True, force=False)
 
 
 def test_a_warp_sweep_program_is_sized_for_its_runs_on_one_device_only():
@@ -397,18 +397,18 @@ def test_a_warp_sweep_program_is_sized_for_its_runs_on_one_device_only():
     scale = E.with_options(E.get_scale("tiny"), mjx_impl="warp")
     assert scale.mjx_impl == "warp" and E.with_options(scale).mjx_impl == "warp"  # None keeps it
     static = cfg.StaticConfig(task="halfcheetah", n_max=4, **scale.static_options())
-    sized = sweep.program_static(static, 12, 1)
+    sized = programs.program_static(static, 12, 1)
     assert (sized.warp_runs, sized.warp_worlds) == (12, 12 * 4)  # runs x envs x TD-Ex successors
     jax_static = cfg.StaticConfig(task="halfcheetah", **E.get_scale("tiny").static_options())
-    assert sweep.program_static(jax_static, 12, 4) is jax_static
+    assert programs.program_static(jax_static, 12, 4) is jax_static
     with pytest.raises(ValueError, match="warp' sweeps run on one device .* this process sees 4"):
-        sweep.program_static(static, 12, 4)
+        programs.program_static(static, 12, 4)
 
 
 def test_the_fast_scale_is_the_paper_protocol_with_16_envs_per_run():
     fast, paper = E.SCALES["fast"], E.SCALES["paper"]
     assert fast == dataclasses.replace(E.with_options(paper, envs_per_run=16), checkpoint_every=fast.checkpoint_every)
-    static = sweep.static_for(E.load_experiment("ppo-gamma"), fast, "halfcheetah")
+    static = plan.static_for(E.load_experiment("ppo-gamma"), fast, "halfcheetah")
     assert (static.num_envs, static.rollout_length, static.batch_size, static.num_iterations) == (16, 128, 2048, 977)
     assert (fast.seeds, fast.search_seeds, fast.lr_grid) == (30, 3, E.PAPER_LR_GRID)
     assert "16 envs per run" in E.NOT_PAPER_PROTOCOL["fast"] and "paper" not in E.NOT_PAPER_PROTOCOL
@@ -424,13 +424,13 @@ def test_tasks_restrict_the_experiments_and_a_sweep_resumes_only_with_the_same_t
     with pytest.raises(ValueError, match="no experiment runs any of them at this scale"):
         sweep.on_tasks(both, ("hopper",), "tiny")
     out = tmp_path / "s"
-    first = sweep._identity(sweep.on_tasks(both, ("ant",), "paper"), "paper", E.SCALES["paper"])
+    first = resume.identity(sweep.on_tasks(both, ("ant",), "paper"), "paper", E.SCALES["paper"])
     assert first["tasks"] == ["ant"]
-    sweep._prepare(out, first, resume=False, force=False)
-    other = sweep._identity(sweep.on_tasks(both, ("ant", "halfcheetah"), "paper"), "paper", E.SCALES["paper"])
+    resume.prepare(out, first, resume=False, force=False)
+    other = resume.identity(sweep.on_tasks(both, ("ant", "halfcheetah"), "paper"), "paper", E.SCALES["paper"])
     with pytest.raises(ValueError, match="differs in tasks"):
-        sweep._prepare(out, other, resume=True, force=False)
-    sweep._prepare(out, first, resume=True, force=False)
+        resume.prepare(out, other, resume=True, force=False)
+    resume.prepare(out, first, resume=True, force=False)
 
 
 @pytest.mark.parametrize("make", ["missing", "empty", "other files"])
@@ -440,8 +440,8 @@ def test_resume_refuses_a_directory_that_holds_no_sweep(tmp_path, make):
         out.mkdir()
     if make == "other files":
         (out / "notes.txt").write_text("mine\n")
-    identity = sweep._identity(sweep.experiments_named("ppo-gamma"), "tiny", E.SCALES["tiny"])
+    identity = resume.identity(sweep.experiments_named("ppo-gamma"), "tiny", E.SCALES["tiny"])
     what = "does not exist" if make == "missing" else "holds no sweep"
     with pytest.raises(ValueError, match=f"--resume: .*typo {what}.*nothing to resume"):
-        sweep._prepare(out, identity, resume=True, force=False)
+        resume.prepare(out, identity, resume=True, force=False)
     assert out.exists() == (make != "missing") and not (out / "sweep.json").exists()
