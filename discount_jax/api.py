@@ -12,6 +12,7 @@ import pandas as pd
 
 from discount_jax import config as cfg
 from discount_jax import interrupts
+from discount_jax.checks import is_int
 from discount_jax.train import chunk_length, make_trainer
 
 PROGRESS_CHUNK = 25  # iterations per compiled chunk when `run` shows its progress
@@ -25,12 +26,12 @@ HPARAM_KWARGS = (
 
 def resolve_seeds(seeds: int | Sequence[int]) -> list[int]:
     """`seeds` is a count (seeds 0..n-1) or an explicit list of non-negative integers."""
-    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
-        if seeds < 1:
-            raise ValueError(f"seeds must be >= 1 (a count) or a non-empty list of seeds, got {seeds!r}")
+    if is_int(seeds, 1):
         return list(range(int(seeds)))
+    if isinstance(seeds, (int, np.integer)):  # a count below 1, or a bool
+        raise ValueError(f"seeds must be >= 1 (a count) or a non-empty list of seeds, got {seeds!r}")
     seeds = list(seeds)
-    if not seeds or any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0 for s in seeds):
+    if not seeds or not all(is_int(s, 0) for s in seeds):
         raise ValueError(f"seeds must be a count >= 1 or a non-empty list of integers >= 0, got {seeds!r}")
     return [int(s) for s in seeds]
 

@@ -18,6 +18,7 @@ import numpy as np
 from flax import struct
 
 from discount_jax import envs
+from discount_jax.checks import check_int, is_int
 
 ALGORITHMS = ("ppo", "ppo_td", "ppo_td_ex", "ppo_fhtd", "dis_ppo", "aux_ppo")
 PPO, PPO_TD, PPO_TD_EX, PPO_FHTD, DIS_PPO, AUX_PPO = range(len(ALGORITHMS))
@@ -73,16 +74,16 @@ class StaticConfig:
         if self.backend not in envs.BACKENDS:
             raise ValueError(f"unknown backend {self.backend!r}; allowed: {', '.join(envs.BACKENDS)}")
         for name in ("rollout_length", "num_envs", "epochs", "num_minibatches", "time_limit", "metric_window"):
-            _check_int(name, getattr(self, name), low=1)
-        _check_int("h_max", self.h_max, low=0)
-        _check_int("n_max", self.n_max, low=0)
-        _check_int("episode_window", self.episode_window, low=self.metric_window)
+            check_int(name, getattr(self, name), minimum=1)
+        check_int("h_max", self.h_max, minimum=0)
+        check_int("n_max", self.n_max, minimum=0)
+        check_int("episode_window", self.episode_window, minimum=self.metric_window)
         if self.batch_size % self.num_minibatches:
             raise ValueError(
                 f"rollout_length * num_envs = {self.batch_size} must be a multiple of "
                 f"num_minibatches = {self.num_minibatches}"
             )
-        _check_int("total_steps", self.total_steps, low=1)
+        check_int("total_steps", self.total_steps, minimum=1)
         if self.total_steps % self.batch_size:
             raise ValueError(
                 f"total_steps = {self.total_steps} must be a multiple of the steps per iteration "
@@ -94,12 +95,12 @@ class StaticConfig:
                 object.__setattr__(self, "mjx_solver", tuple(self.mjx_solver))
         if self.mjx_linesearch_chunk is not None:
             envs.check_mjx_linesearch_chunk(self.task, self.backend, self.mjx_linesearch_chunk)
-        _check_int("warp_runs", self.warp_runs, low=1)
+        check_int("warp_runs", self.warp_runs, minimum=1)
         if self.start_pool is not None:
             envs.check_start_pool(self.start_pool)
         envs.check_clip_actions(self.clip_actions)
         envs.check_mjx_impl(self.task, self.backend, self.mjx_impl, self.warp_worlds, self.mjx_linesearch_chunk)
-        if not self.hidden_sizes or any(not isinstance(h, int) or h < 1 for h in self.hidden_sizes):
+        if not self.hidden_sizes or any(not is_int(h, 1) for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be a non-empty tuple of positive integers, got {self.hidden_sizes!r}")
 
     @property
@@ -129,11 +130,6 @@ class StaticConfig:
         if self.mjx_impl != "warp":
             return None
         return self.warp_runs * self.num_envs * max(1, self.n_max)
-
-
-def _check_int(name: str, value: Any, *, low: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 @struct.dataclass

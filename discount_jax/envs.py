@@ -42,6 +42,7 @@ import numpy as np
 from flax import struct
 
 from discount_jax import linesearch, mjx_warp, resets
+from discount_jax.checks import check_int, is_int
 
 TIME_FEATURE_SCALE = 1000.0
 DEFAULT_TIME_LIMIT = 1000
@@ -140,9 +141,7 @@ def resolve_flip_t0(flip_t0: int | None) -> int:
     """Validates a flip step given by the user; `None` means no flip."""
     if flip_t0 is None:
         return NO_FLIP
-    if isinstance(flip_t0, bool) or not isinstance(flip_t0, int) or flip_t0 < 0:
-        raise ValueError(f"flip_t0 must be None (no flip) or an integer >= 0, got {flip_t0!r}")
-    return flip_t0
+    return check_int("flip_t0", flip_t0, minimum=0, allowed="or None: no flip")
 
 
 def flipped_reward(raw_reward: jax.Array, t: jax.Array, flip_t0: jax.Array) -> jax.Array:
@@ -454,8 +453,7 @@ def check_clip_actions(clip_actions: Any) -> None:
 
 
 def check_start_pool(start_pool: Any) -> None:
-    if isinstance(start_pool, bool) or not isinstance(start_pool, int) or start_pool < 0:
-        raise ValueError(f"start_pool must be an integer >= 0 (0: no pool), got {start_pool!r}")
+    check_int("start_pool", start_pool, minimum=0, allowed="0: no pool")
 
 
 def resolve_start_pool(task: str, start_pool: int | None) -> int:
@@ -472,7 +470,7 @@ def check_mjx_solver(task: str, backend: str, mjx_solver: Any) -> None:
     if (
         not isinstance(mjx_solver, (tuple, list))
         or len(mjx_solver) != 2
-        or any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in mjx_solver)
+        or not all(is_int(v, 1) for v in mjx_solver)
     ):
         raise ValueError(f"mjx_solver must be (iterations, ls_iterations), integers >= 1, got {mjx_solver!r}")
 
@@ -496,7 +494,7 @@ def check_mjx_impl(task: str, backend: str, mjx_impl: Any, warp_worlds: Any = No
         return
     if backend != "mjx" or task not in MUJOCO_TASKS:
         raise ValueError(f"mjx_impl='warp' applies to the MuJoCo tasks on the mjx backend, got {task!r} on {backend!r}")
-    if isinstance(warp_worlds, bool) or not isinstance(warp_worlds, int) or warp_worlds < 1:
+    if not is_int(warp_worlds, 1):
         raise ValueError(f"mjx_impl='warp' needs warp_worlds, the worlds stepped at once (an integer >= 1), got {warp_worlds!r}")
     if chunk:
         raise ValueError(f"mjx_linesearch_chunk={chunk!r} is MJX's JAX solver's; with mjx_impl='warp' leave it unset or 0")
@@ -560,8 +558,7 @@ def make_env(
         raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
-    if isinstance(time_limit, bool) or not isinstance(time_limit, int) or time_limit < 1:
-        raise ValueError(f"time_limit must be an integer >= 1, got {time_limit!r}")
+    check_int("time_limit", time_limit, minimum=1)
     t0 = resolve_flip_t0(flip_t0)
     check_clip_actions(clip_actions)
     if start_pool is not None:

@@ -29,19 +29,14 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import lax
 
 from discount_jax import config as cfg
 from discount_jax import networks
+from discount_jax.checks import check_int
 
 DEFAULT_NUM_ENVS = 128  # Brax's `num_eval_envs`
 DEFAULT_EPISODE_LENGTH = 1000  # Brax's `episode_length` for its MuJoCo tasks; our time limit
-
-
-def _check_count(name: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
 
 
 def eval_static(static: cfg.StaticConfig, num_envs: int) -> cfg.StaticConfig:
@@ -68,8 +63,8 @@ def make_evaluator(
     Returns `mean_return` and `std_return` (population std over the envs, as Brax's `np.std`),
     `mean_length`, and per env `returns` and `lengths` `[num_envs]`.
     """
-    _check_count("num_envs", num_envs)
-    _check_count("episode_length", episode_length)
+    check_int("num_envs", num_envs, minimum=1)
+    check_int("episode_length", episode_length, minimum=1)
     env = eval_static(static, num_envs).make_env()
     actor = networks.Actor(env.action_size, static.hidden_sizes)
     batch_reset = jax.vmap(env.reset)

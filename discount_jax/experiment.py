@@ -13,6 +13,7 @@ from typing import Any
 
 from discount_jax import config as cfg
 from discount_jax import envs
+from discount_jax.checks import check_int
 
 ALL_TASKS = envs.MUJOCO_TASKS
 BASE_LR = 3e-4
@@ -120,8 +121,7 @@ def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, 
     `envs_per_run = E` runs E envs per run for `rollout_length / E` steps each: the same transitions per
     iteration, 1/E of the sequential env steps of a program.
     """
-    if isinstance(envs_per_run, bool) or not isinstance(envs_per_run, int) or envs_per_run < 1:
-        raise ValueError(f"envs_per_run must be an integer >= 1, got {envs_per_run!r}")
+    check_int("envs_per_run", envs_per_run, minimum=1)
     if start_pool is not None:
         envs.check_start_pool(start_pool)
     if clip_actions is not None:

@@ -53,6 +53,7 @@ from scipy import stats
 
 from discount_jax import config as cfg
 from discount_jax import envs, experiment as exp_mod, plots, results
+from discount_jax.checks import check_int
 
 HOLDS, FAILS, INCONCLUSIVE, NO_DATA = "holds", "does not hold", "inconclusive", "no data"
 UNDISCOUNTED, DISCOUNTED = "selection_return", "selection_discounted_return"
@@ -259,8 +260,9 @@ def stratified_bootstrap(
     replacement; no value moves between strata (rliable's stratified bootstrap).
     `statistic` maps the resampled strata, each `[reps, n_i]`, to `[reps]`.
     """
-    if reps < 1 or not 0 < level < 1:
-        raise ValueError(f"reps must be >= 1 and level in (0, 1), got reps={reps!r}, level={level!r}")
+    check_int("reps", reps, minimum=1)
+    if not 0 < level < 1:
+        raise ValueError(f"level must be in (0, 1), got {level!r}")
     resampled = [np.asarray(s, float)[rng.integers(0, len(s), size=(reps, len(s)))] for s in strata]
     tail = (1 - level) / 2
     low, high = np.quantile(statistic(resampled), [tail, 1 - tail])
@@ -1073,8 +1075,7 @@ def build_report(roots: Sequence[Path], *, mrp_dir: Path | None = None, reps: in
     Raises ValueError when there is nothing to report on: no results directory
     and no MRP results.
     """
-    if isinstance(reps, bool) or not isinstance(reps, int) or reps < 100:
-        raise ValueError(f"reps (bootstrap replicates) must be an integer >= 100, got {reps!r}")
+    check_int("reps (bootstrap replicates)", reps, minimum=100)
     roots = tuple(Path(r) for r in roots)
     sources, skipped, tables = [], [], []
     for root in roots:
