@@ -1,32 +1,32 @@
 """The analytic chain-MRP "representation error" experiment (SPEC §7).
 
 The paper (Zhang et al., "A Deeper Look at Discounting Mismatch in Actor-Critic
-Algorithms", figures ``state_aliasing`` and ``state_aliasing_false``) argues that
+Algorithms", figures `state_aliasing` and `state_aliasing_false`) argues that
 a longer policy-evaluation horizon (larger γ) makes the true value function
 harder to represent with a fixed, state-aliased feature matrix. Nothing is
 learned here: everything is computed in closed form.
 
 The MRP
-    A chain of ``N`` states ``0 → 1 → … → N-1``, deterministic left-to-right.
-    State ``N-1`` is terminal with value 0. A trial draws one reward vector
-    ``r ~ U(0, 1)^N``; ``r[i]`` is the reward on leaving state ``i``, so
-    ``r[N-1]`` (the terminal state's reward) is drawn but never used::
+    A chain of `N` states `0 → 1 → … → N-1`, deterministic left-to-right.
+    State `N-1` is terminal with value 0. A trial draws one reward vector
+    `r ~ U(0, 1)^N`; `r[i]` is the reward on leaving state `i`, so
+    `r[N-1]` (the terminal state's reward) is drawn but never used:
 
         v_γ[N-1] = 0,      v_γ[i] = r[i] + γ v_γ[i+1]   for i < N-1,
 
-    i.e. ``v_γ[i] = Σ_{k=i}^{N-2} γ^{k-i} r[k]``. All ``N`` states, the
+    i.e. `v_γ[i] = Σ_{k=i}^{N-2} γ^{k-i} r[k]`. All `N` states, the
     terminal one included, enter the least-squares fit below.
 
 Features
-    ``X ∈ R^{N×K}`` with ``X[s, k] = tanh(ξ)``, ``ξ ~ U(-2, 2)`` (the paper's
-    "[-2, -2]" is a typo). Aliasing: ``n_a = round(α N)`` states ``S_1`` are
-    drawn without replacement; each row ``x_s, s ∈ S_1`` is overwritten by the
+    `X ∈ R^{N×K}` with `X[s, k] = tanh(ξ)`, `ξ ~ U(-2, 2)` (the paper's
+    "[-2, -2]" is a typo). Aliasing: `n_a = round(α N)` states `S_1` are
+    drawn without replacement; each row `x_s, s ∈ S_1` is overwritten by the
     row of a state drawn uniformly, with replacement, from the other
-    ``N - n_a`` states ``S_2`` (whose rows are untouched). Then i.i.d.
-    ``N(0, 0.1²)`` noise is added to every entry of ``X``.
+    `N - n_a` states `S_2` (whose rows are untouched). Then i.i.d.
+    `N(0, 0.1²)` noise is added to every entry of `X`.
 
 Errors
-    ``RE(X, γ) = min_w ||X w - v_γ||₂`` and ``NRE = RE / ||v_γ||₂``.
+    `RE(X, γ) = min_w ||X w - v_γ||₂` and `NRE = RE / ||v_γ||₂`.
 
 Common random numbers: within one trial the same rewards and the same feature
 randomness are used for every γ *and* every α (the trial key is shared; only
@@ -36,16 +36,14 @@ only through γ and α, not through sampling noise between points; the reported
 std is still the spread over independent trials at each (α, γ).
 
 Precision: everything is computed in float32 (dtypes are explicit, so the
-result does not depend on ``jax_enable_x64``); the least squares is
-``jnp.linalg.lstsq`` (SVD based). Against a float64 NumPy reference the
+result does not depend on `jax_enable_x64`); the least squares is
+`jnp.linalg.lstsq` (SVD based). Against a float64 NumPy reference the
 per-trial RE/NRE agree to ~1e-5 relative. Means and stds over trials are taken
-in float64 NumPy; std is the population std (``ddof=0``).
+in float64 NumPy; std is the population std (`ddof=0`).
 """
 
 from __future__ import annotations
 
-import io
-import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -55,6 +53,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
+
+from discount_jax import results
+from discount_jax.checks import check_int
 
 __all__ = [
     "DEFAULT_ALPHAS",
@@ -85,15 +86,15 @@ COLUMNS = ["alpha", "gamma", "re_mean", "re_std", "nre_mean", "nre_std", "trials
 def chain_values(rewards: jax.Array, gamma: jax.typing.ArrayLike) -> jax.Array:
     """True values of the deterministic chain MRP.
 
-    ``v[N-1] = 0`` (terminal) and ``v[i] = r[i] + γ v[i+1]`` for ``i < N-1``;
-    ``rewards[N-1]`` is ignored.
+    `v[N-1] = 0` (terminal) and `v[i] = r[i] + γ v[i+1]` for `i < N-1`;
+    `rewards[N-1]` is ignored.
 
     Args:
-      rewards: ``[N]`` reward on leaving each state.
+      rewards: `[N]` reward on leaving each state.
       gamma: scalar discount (may be traced).
 
     Returns:
-      ``[N]`` values, in the dtype of ``rewards``.
+      `[N]` values, in the dtype of `rewards`.
     """
     rewards = jnp.asarray(rewards)
     gamma = jnp.asarray(gamma, rewards.dtype)
@@ -107,16 +108,15 @@ def chain_values(rewards: jax.Array, gamma: jax.typing.ArrayLike) -> jax.Array:
 
 
 def n_aliased(alpha: float, n_states: int) -> int:
-    """Number of aliased states, ``round(α N)``, with validation.
+    """Number of aliased states, `round(α N)`, with validation.
 
-    Raises ValueError unless ``0 < α < 1`` and at least one state stays
-    unaliased (``round(α N) <= N - 1``).
+    Raises ValueError unless `0 < α < 1` and at least one state stays
+    unaliased (`round(α N) <= N - 1`).
     """
     alpha = float(alpha)
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"alpha must be in (0, 1), got {alpha}")
-    if n_states < 2:
-        raise ValueError(f"n_states must be >= 2, got {n_states}")
+    check_int("n_states", n_states, minimum=2)
     n_a = int(round(alpha * n_states))
     if n_a > n_states - 1:
         raise ValueError(
@@ -129,10 +129,10 @@ def n_aliased(alpha: float, n_states: int) -> int:
 class AliasedFeatures(NamedTuple):
     """A sampled feature matrix and how it was aliased.
 
-    x: ``[N, K]`` features (noise included if ``noise_std > 0``).
-    source: ``[N]`` int, the state whose base row state ``s`` got
-      (``source[s] == s`` for unaliased states).
-    aliased: ``[N]`` bool, whether state ``s`` is in ``S_1``.
+    x: `[N, K]` features (noise included if `noise_std > 0`).
+    source: `[N]` int, the state whose base row state `s` got
+      (`source[s] == s` for unaliased states).
+    aliased: `[N]` bool, whether state `s` is in `S_1`.
     """
 
     x: jax.Array
@@ -147,7 +147,7 @@ def _aliased_features(
     n_features: int,
     noise_std: jax.typing.ArrayLike,
 ) -> AliasedFeatures:
-    """``sample_aliased_features`` with a (traceable) aliased-state count."""
+    """`sample_aliased_features` with a (traceable) aliased-state count."""
     key_base, key_perm, key_src, key_noise = jax.random.split(key, 4)
     n_alias = jnp.asarray(n_alias, jnp.int32)
     base = jnp.tanh(
@@ -173,11 +173,11 @@ def sample_aliased_features(
     *,
     noise_std: float = NOISE_STD,
 ) -> AliasedFeatures:
-    """Sample ``X = tanh(U(-2,2))^{N×K}``, alias ``round(α N)`` rows, add noise.
+    """Sample `X = tanh(U(-2,2))^{N×K}`, alias `round(α N)` rows, add noise.
 
-    Each aliased state ``s ∈ S_1`` gets ``x_s ← x_ŝ`` with ``ŝ ~ U(S_2)``
-    (with replacement); then ``X ← X + noise_std · N(0, 1)``. Pass
-    ``noise_std=0`` to see the aliasing alone.
+    Each aliased state `s ∈ S_1` gets `x_s ← x_ŝ` with `ŝ ~ U(S_2)`
+    (with replacement); then `X ← X + noise_std · N(0, 1)`. Pass
+    `noise_std=0` to see the aliasing alone.
     """
     n_a = n_aliased(alpha, n_states)
     return _aliased_features(key, n_a, n_states, n_features, noise_std)
@@ -191,19 +191,19 @@ def sample_features(
     *,
     noise_std: float = NOISE_STD,
 ) -> jax.Array:
-    """The ``[N, K]`` feature matrix of ``sample_aliased_features``."""
+    """The `[N, K]` feature matrix of `sample_aliased_features`."""
     return sample_aliased_features(key, alpha, n_states, n_features, noise_std=noise_std).x
 
 
 def representation_error(x: jax.Array, v: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``RE = min_w ||X w - v||₂`` and ``NRE = RE / ||v||₂``.
+    """`RE = min_w ||X w - v||₂` and `NRE = RE / ||v||₂`.
 
     Args:
-      x: ``[N, K]`` features.
-      v: ``[N]`` or ``[N, G]`` targets (columns are fitted independently).
+      x: `[N, K]` features.
+      v: `[N]` or `[N, G]` targets (columns are fitted independently).
 
     Returns:
-      ``(re, nre)``, each scalar or ``[G]``.
+      `(re, nre)`, each scalar or `[G]`.
     """
     w = jnp.linalg.lstsq(x, v)[0]
     re = jnp.linalg.norm(x @ w - v, axis=0)
@@ -218,7 +218,7 @@ def _trial(
     n_features: int,
     noise_std: float,
 ) -> tuple[jax.Array, jax.Array]:
-    """One trial for every α and γ: returns ``(re, nre)``, each ``[A, G]``."""
+    """One trial for every α and γ: returns `(re, nre)`, each `[A, G]`."""
     key_r, key_x = jax.random.split(key)
     rewards = jax.random.uniform(key_r, (n_states,), DTYPE)
     v = jax.vmap(chain_values, in_axes=(None, 0), out_axes=1)(rewards, gammas)  # [N, G]
@@ -261,30 +261,25 @@ def run_mrp(
     chunk: int = 1000,
     noise_std: float = NOISE_STD,
 ) -> pd.DataFrame:
-    """Mean and std of RE and NRE over ``trials`` random MRPs, per (α, γ).
+    """Mean and std of RE and NRE over `trials` random MRPs, per (α, γ).
 
-    Trial ``t`` uses ``key_t = jax.random.split(key, trials)[t]`` only, so
-    results do not depend on ``chunk``: ``key_r, key_x = split(key_t)``,
-    ``rewards = uniform(key_r, (N,), float32)`` and, for every α,
-    ``X = sample_features(key_x, α, N, K)``; ``v_γ = chain_values(rewards, γ)``
-    for every γ. Trials run ``chunk`` at a time through one
-    compiled ``jit(vmap(trial))`` (the last chunk is padded, so there is a
+    Trial `t` uses `key_t = jax.random.split(key, trials)[t]` only, so
+    results do not depend on `chunk`: `key_r, key_x = split(key_t)`,
+    `rewards = uniform(key_r, (N,), float32)` and, for every α,
+    `X = sample_features(key_x, α, N, K)`; `v_γ = chain_values(rewards, γ)`
+    for every γ. Trials run `chunk` at a time through one
+    compiled `jit(vmap(trial))` (the last chunk is padded, so there is a
     single compilation); each trial covers every α and γ (common random
-    numbers). Memory is ``O(chunk · A · N · K)`` on the device plus
-    ``O(trials · A · G)`` per-trial results on the host.
+    numbers). Memory is `O(chunk · A · N · K)` on the device plus
+    `O(trials · A · G)` per-trial results on the host.
 
     Returns:
-      DataFrame with columns ``alpha, gamma, re_mean, re_std, nre_mean,
-      nre_std, trials``: one row per (α, γ), α-major, in input order.
+      DataFrame with columns `alpha, gamma, re_mean, re_std, nre_mean,
+      nre_std, trials`: one row per (α, γ), α-major, in input order.
     """
-    trials = int(trials)
-    if trials < 1:
-        raise ValueError(f"trials must be >= 1, got {trials}")
-    chunk = int(chunk)
-    if chunk < 1:
-        raise ValueError(f"chunk must be >= 1, got {chunk}")
-    if n_features < 1:
-        raise ValueError(f"n_features must be >= 1, got {n_features}")
+    trials = check_int("trials", trials, minimum=1)
+    chunk = check_int("chunk", chunk, minimum=1)
+    check_int("n_features", n_features, minimum=1)
     if not (np.isfinite(noise_std) and noise_std >= 0.0):
         raise ValueError(f"noise_std must be >= 0, got {noise_std}")
     a = np.asarray(alphas, np.float64).reshape(-1)
@@ -348,15 +343,11 @@ def _plot_one(df: pd.DataFrame, metric: str, ylabel: str, title: str, path: Path
     ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    from discount_jax import results
-
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png")
-    results.atomic_write_bytes(Path(path), buffer.getvalue())
+    results.atomic_write_figure(path, fig)
 
 
-def plot_mrp(df: pd.DataFrame, out_dir: str | os.PathLike) -> list[Path]:
-    """Write ``state_aliasing.png`` (NRE vs γ) and ``state_aliasing_false.png``
+def plot_mrp(df: pd.DataFrame, out_dir: str | Path) -> list[Path]:
+    """Write `state_aliasing.png` (NRE vs γ) and `state_aliasing_false.png`
     (RE vs γ), one curve per α with a ±1 std band. Returns the two paths."""
     missing = set(COLUMNS) - set(df.columns)
     if missing:
@@ -368,28 +359,25 @@ def plot_mrp(df: pd.DataFrame, out_dir: str | os.PathLike) -> list[Path]:
     return [nre_path, re_path]
 
 
-def mrp_main(out_dir: str | os.PathLike, trials: int, seed: int, force: bool) -> None:
-    """Run the full SPEC §7 sweep and write ``mrp.csv``, ``config.json``,
-    ``state_aliasing.png`` and ``state_aliasing_false.png`` into ``out_dir``.
+def mrp_main(out_dir: str | Path, trials: int, seed: int, force: bool) -> None:
+    """Run the full SPEC §7 sweep and write `mrp.csv`, `config.json`,
+    `state_aliasing.png` and `state_aliasing_false.png` into `out_dir`.
 
-    Refuses (FileExistsError) an existing non-empty ``out_dir`` unless ``force``
+    Refuses (FileExistsError) an existing non-empty `out_dir` unless `force`
     (which then overwrites the four files and leaves others alone).
     """
-    from discount_jax import results
-
-    if int(trials) < 1:
-        raise ValueError(f"trials must be >= 1, got {trials}")
+    trials = check_int("trials", trials, minimum=1)
     out = results.prepare_out_dir(Path(out_dir), force=force)
 
     t0 = time.perf_counter()
-    df = run_mrp(jax.random.key(int(seed)), trials=int(trials))
+    df = run_mrp(jax.random.key(int(seed)), trials=trials)
     run_s = time.perf_counter() - t0
 
     results.atomic_write_table(out / "mrp.csv", df)
     plot_mrp(df, out)
     config = {
         "experiment": "mrp_state_aliasing",
-        "trials": int(trials),
+        "trials": trials,
         "seed": int(seed),
         "alphas": list(DEFAULT_ALPHAS),
         "gammas": list(DEFAULT_GAMMAS),

@@ -1,14 +1,13 @@
 """Paper-style learning-curve figures from a sweep's result table.
 
-The result table has one row per (run, iteration); see ``REQUIRED_COLUMNS``.
+The result table has one row per (run, iteration); see `REQUIRED_COLUMNS`.
 Its metric columns already hold, per run and iteration, the mean over the 10
 most recent completed episodes (NaN before any episode completed). A curve is
 then, as in the paper (SPEC §6), the mean ± standard error over runs against
 environment steps.
 
 Figures are drawn with the Agg canvas directly (no pyplot, no global backend
-switch) and written atomically: to a temporary file in the target directory,
-then ``os.replace``.
+switch) and written atomically (`results.atomic_write_figure`).
 """
 
 from __future__ import annotations
@@ -16,8 +15,6 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import os
-import uuid
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -45,7 +42,7 @@ __all__ = [
 
 REQUIRED_COLUMNS = ("task", "flip", "config", "stage", "seed", "env_steps")
 
-#: Readable axis labels of the metric columns.
+# Readable axis labels of the metric columns.
 METRIC_NAMES = {
     "episode_return": "Undiscounted return",
     "episode_discounted_return": "Discounted return",
@@ -58,8 +55,8 @@ METRIC_NAMES = {
     "actor_skip_fraction": "Fraction of actor steps skipped",
 }
 
-#: Hyper-parameters that tell the runs of one configuration apart in the
-#: learning-rate search (SPEC §6: α_A and β = critic_lr_ratio).
+# Hyper-parameters that tell the runs of one configuration apart in the
+# learning-rate search (SPEC §6: α_A and β = critic_lr_ratio).
 SEARCH_KEYS = ("lr_actor", "critic_lr_ratio")
 
 _STYLE = {
@@ -139,22 +136,22 @@ def learning_curves(
 ) -> pd.DataFrame:
     """Mean and standard error over runs, per curve and environment step.
 
-    For every group ``(task, flip, *by, env_steps)`` (``by`` defaults to
-    ``("config",)``, one curve per configuration) over the rows of ``stage``
-    (all rows when ``stage`` is None):
+    For every group `(task, flip, *by, env_steps)` (`by` defaults to
+    `("config",)`, one curve per configuration) over the rows of `stage`
+    (all rows when `stage` is None):
 
         mean = (1/n) Σ_i x_i,   se = std(x, ddof=1) / sqrt(n),
 
-    where ``x_i`` are the runs' values of ``metric`` at that step. Only usable
+    where `x_i` are the runs' values of `metric` at that step. Only usable
     values count: a run whose value at that step is NaN or ±inf (no completed
     episode yet, or a non-finite result) is left out of that step's mean, SE
-    and ``n`` — so ``n`` may vary along a curve.  A run whose ``diverged``
+    and `n` — so `n` may vary along a curve.  A run whose `diverged`
     flag is set counts from then on with its last usable value (not dropped,
-    which would bias the curve towards the runs that did not diverge). With ``n == 1`` the SE is 0; with ``n == 0`` both mean and
+    which would bias the curve towards the runs that did not diverge). With `n == 1` the SE is 0; with `n == 0` both mean and
     SE are NaN (the row is kept, and plots show a gap).
 
-    Returns a DataFrame with columns ``task, flip, *by, env_steps, mean, se,
-    n, n_diverged`` (``n_diverged``: runs flagged diverged at that step),
+    Returns a DataFrame with columns `task, flip, *by, env_steps, mean, se,
+    n, n_diverged` (`n_diverged`: runs flagged diverged at that step),
     sorted by the group keys.
     """
     by = tuple(by)
@@ -321,7 +318,7 @@ SHAREY = ("task", "figure")
 
 
 def _share_y(axes: dict, sharey: str) -> None:
-    """One y-range per task (``sharey="task"``) or for the whole figure (``"figure"``).
+    """One y-range per task (`sharey="task"`) or for the whole figure (`"figure"`).
 
     Per task by default: the tasks' returns differ by orders of magnitude
     (humanoidstandup's run to ~1e5, hopper's to ~1e3), so one range across
@@ -380,7 +377,7 @@ CHOSEN_LABEL = "chosen (α_A, β), drawn bold: the final runs' learning rates"
 
 
 def _chosen_pairs(chosen: pd.DataFrame | None) -> dict:
-    """(task, flip, config) -> (lr_actor, critic_lr_ratio), from a ``chosen_lr.csv`` table."""
+    """(task, flip, config) -> (lr_actor, critic_lr_ratio), from a `chosen_lr.csv` table."""
     if chosen is None:
         return {}
     missing = [c for c in CHOSEN_COLUMNS if c not in chosen.columns]
@@ -439,7 +436,7 @@ def learning_curve_figure(
     scale: str | None = None,
     sharey: str = "task",
 ) -> Figure:
-    """The figure ``plot_experiment`` writes, as a matplotlib ``Figure`` (see there for the arguments)."""
+    """The figure `plot_experiment` writes, as a matplotlib `Figure` (see there for the arguments)."""
     with rc_context(_STYLE):
         return _build_figure(df, metric, title=title, stage=stage, chosen=chosen, scale=scale, sharey=sharey)
 
@@ -503,27 +500,10 @@ def _legend_entries(axes, line_order: list, styles: dict):
     return [Line2D([], [], color=styles[label][0], linestyle=styles[label][1]) for label in labels], labels
 
 
-def _save_atomic(fig: Figure, out_path: Path) -> None:
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    # A fresh hidden name beside the target; O_EXCL with mode 0o666 so the file
-    # gets the usual umask-governed permissions (mkstemp would make it 0600).
-    tmp = out_path.parent / f".{out_path.name}.{uuid.uuid4().hex}.tmp"
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            fig.savefig(handle, format="png", dpi=fig.dpi, bbox_inches="tight",
-                        pad_inches=0.05)
-        os.replace(tmp, out_path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def plot_experiment(
     df: pd.DataFrame,
     metric: str,
-    out_path: str | os.PathLike,
+    out_path: str | Path,
     *,
     title: str | None = None,
     stage: str | None = "final",
@@ -534,15 +514,15 @@ def plot_experiment(
     """Draw the learning curves of one experiment and write them as a PNG.
 
     One panel per (task, flip) — titled "halfcheetah" or "halfcheetah
-    (flipped)" — with one line per config: the mean over runs of ``metric``
-    and a shaded ± standard-error band (see ``learning_curves``), against
+    (flipped)" — with one line per config: the mean over runs of `metric`
+    and a shaded ± standard-error band (see `learning_curves`), against
     environment steps; in a grid of at most 3 columns. One legend, shared,
-    below the panels; the heading gives ``title``, what the bands are ("mean ±
-    s.e. over 30 seeds") and, at ``scale="tiny"``, that the figure is a smoke
+    below the panels; the heading gives `title`, what the bands are ("mean ±
+    s.e. over 30 seeds") and, at `scale="tiny"`, that the figure is a smoke
     test (a watermark says so too). Panels of one task share a y-range
-    (``sharey="figure"``: all panels do). For ``stage="search"`` the panels
+    (`sharey="figure"`: all panels do). For `stage="search"` the panels
     are (task, flip, config), a row (or rows) per (task, flip), and the lines
-    the learning-rate combinations; the pair ``chosen`` (a ``chosen_lr.csv``
+    the learning-rate combinations; the pair `chosen` (a `chosen_lr.csv`
     table: task, config, flip, lr_actor, critic_lr_ratio) picked for a panel
     is drawn bold with a star at its last point. The file is written
     atomically; returns its path.
@@ -550,7 +530,7 @@ def plot_experiment(
     out_path = Path(out_path)
     with rc_context(_STYLE):
         fig = _build_figure(df, metric, title=title, stage=stage, chosen=chosen, scale=scale, sharey=sharey)
-        _save_atomic(fig, out_path)
+        results.atomic_write_figure(out_path, fig, dpi=fig.dpi, bbox_inches="tight", pad_inches=0.05)
     return out_path
 
 
@@ -559,8 +539,8 @@ def plot_experiment(
 # --------------------------------------------------------------------------
 
 
-def read_results(results_dir: str | os.PathLike) -> tuple[pd.DataFrame, dict]:
-    """The results table (``results.RESULT_TABLES``, the first present) and ``config.json`` of a results directory."""
+def read_results(results_dir: str | Path) -> tuple[pd.DataFrame, dict]:
+    """The results table (`results.RESULT_TABLES`, the first present) and `config.json` of a results directory."""
     results_dir = Path(results_dir)
     config_path = results_dir / "config.json"
     if not config_path.is_file():
@@ -570,19 +550,19 @@ def read_results(results_dir: str | os.PathLike) -> tuple[pd.DataFrame, dict]:
 
 def _experiment_name(config: dict) -> str:
     name = config.get("experiment")
-    if not isinstance(name, str) or not name or os.sep in name or name in (".", ".."):
+    if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
         raise ValueError(f"config.json: 'experiment' must be a plain file name, got {name!r}")
     return name
 
 
-def plot_dir(results_dir: str | os.PathLike, *, force: bool = False) -> list[Path]:
-    """Write the figures of a results directory into ``results_dir/plots/``.
+def plot_dir(results_dir: str | Path, *, force: bool = False) -> list[Path]:
+    """Write the figures of a results directory into `results_dir/plots/`.
 
-    ``<experiment>.png``: the final stage; ``<experiment>-search.png``: the
+    `<experiment>.png`: the final stage; `<experiment>-search.png`: the
     learning-rate search, if the table has one, with the pairs of
-    ``chosen_lr.csv`` (if present) marked. The metric, the title and the scale
-    come from ``config.json``. Refuses to overwrite an existing PNG unless
-    ``force`` (checked for every target before anything is written).
+    `chosen_lr.csv` (if present) marked. The metric, the title and the scale
+    come from `config.json`. Refuses to overwrite an existing PNG unless
+    `force` (checked for every target before anything is written).
     """
     results_dir = Path(results_dir)
     df, config = read_results(results_dir)

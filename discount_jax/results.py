@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gzip
+import io
 import json
 import os
 import platform
@@ -13,6 +15,8 @@ from typing import Any
 import jax
 import numpy as np
 import pandas as pd
+
+from discount_jax.checks import check_int
 
 PACKAGES = ("discount-jax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "flax", "optax", "orbax-checkpoint", "numpy")
 
@@ -47,8 +51,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        Path(tmp).unlink(missing_ok=True)
         raise
 
 
@@ -70,16 +73,19 @@ def atomic_write_json(path: Path, payload: dict[str, Any]) -> None:
     atomic_write_bytes(path, (json.dumps(_jsonable(payload), indent=2, sort_keys=True) + "\n").encode())
 
 
+def atomic_write_figure(path: Path, figure: Any, **savefig: Any) -> None:
+    """A matplotlib `figure` as PNG (`figure.savefig(..., format="png", **savefig)`), through `atomic_write_bytes`."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", **savefig)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
 def atomic_write_table(path: Path, table: pd.DataFrame) -> None:
     """CSV for `.csv`, gzipped CSV for `.csv.gz` (written reproducibly: no time stamp), Parquet for `.parquet`."""
     path = Path(path)
     if path.name.endswith(".csv.gz"):
-        import gzip
-
         atomic_write_bytes(path, gzip.compress(table.to_csv(index=False).encode(), compresslevel=9, mtime=0))
     elif path.suffix == ".parquet":
-        import io
-
         buffer = io.BytesIO()
         table.to_parquet(buffer, index=False)
         atomic_write_bytes(path, buffer.getvalue())
@@ -133,8 +139,7 @@ def thin_iterations(table: pd.DataFrame, points: int) -> pd.DataFrame:
 
     Keeps the values of the rows it keeps: the final measures a report reads are the last iteration's.
     """
-    if isinstance(points, bool) or not isinstance(points, int) or points < 2:
-        raise ValueError(f"points must be an integer >= 2, got {points!r}")
+    check_int("points", points, minimum=2)
     last = int(table["iteration"].max())
     kept = np.unique(np.rint(np.linspace(1, last, min(points, last))).astype(int))
     return table[table["iteration"].isin(kept)].reset_index(drop=True)

@@ -1,7 +1,6 @@
 """Tests for the analytic chain-MRP representation-error experiment (SPEC §7)."""
 
 import json
-import os
 
 import jax
 
@@ -127,6 +126,8 @@ def test_validation_errors():
             mrp.run_mrp(key, trials=1, alphas=(bad,), gammas=(0.9,))
     with pytest.raises(ValueError, match="trials"):
         mrp.run_mrp(key, trials=0)
+    with pytest.raises(ValueError, match="trials must be an integer >= 1, got 2.5"):
+        mrp.run_mrp(key, trials=2.5)  # not silently 2
     with pytest.raises(ValueError, match="gammas"):
         mrp.run_mrp(key, trials=1, gammas=(0.9, 1.01))
     with pytest.raises(ValueError, match="gammas"):
@@ -169,7 +170,7 @@ def test_mrp_main_writes_outputs_and_refuses_nonempty(tmp_path):
     out = tmp_path / "mrp_out"
     mrp.mrp_main(str(out), trials=3, seed=0, force=False)
     names = {"mrp.csv", "config.json", "state_aliasing.png", "state_aliasing_false.png"}
-    assert set(os.listdir(out)) == names  # no temp files left behind
+    assert {p.name for p in out.iterdir()} == names  # no temp files left behind
     import pandas as pd
 
     df = pd.read_csv(out / "mrp.csv")
