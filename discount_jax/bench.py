@@ -1,4 +1,4 @@
-"""`discount-jax bench`: our trainer against the MJX limit and against Brax's PPO, in one process (issue 6).
+"""`discount-jax bench`: our trainer against the MJX limit and against Brax's PPO, in one process.
 
 For each task and run count R, side by side on one device:
 
@@ -21,7 +21,8 @@ For each task and run count R, side by side on one device:
 
 Every timing: compiled ahead (`lower().compile()`), one warm-up call, then the
 median of `reps` calls each ended by `block_until_ready`.  A projection of the
-whole paper's GPU-hours from the measured rates closes the report.
+whole paper's GPU-hours from the measured rates closes the report.  The command's parser is in cli.py,
+which calls `run_from_args`.
 """
 
 from __future__ import annotations
@@ -42,7 +43,6 @@ import numpy as np
 from jax import lax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from discount_jax import cli
 from discount_jax import config as cfg
 from discount_jax import envs, experiment as exp_mod, linesearch, merge, resets, results
 from discount_jax.plan import STAGES, plan_stage, static_for
@@ -705,32 +705,11 @@ def render_markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _add_bench(sub) -> None:
-    p = sub.add_parser("bench", help="measure our trainer against raw MJX stepping and Brax's PPO")
-    p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--preset", default="auto", choices=("auto", *PRESETS), help="auto: gpu on a GPU, else cpu")
-    p.add_argument("--tasks", default=None, help="comma-separated tasks (default: the preset's)")
-    p.add_argument("--runs", default=None, help="comma-separated run counts R (default: the preset's)")
-    p.add_argument("--steps", type=int, default=None, help="scan length T of the stepping programs")
-    p.add_argument("--no-brax", action="store_true")
-    p.add_argument("--brax-tasks", default=None,
-                   help="comma-separated MuJoCo tasks of (f), ours against Brax's PPO (default: halfcheetah)")  # fmt: skip
-    p.add_argument("--no-full-program", action="store_true", help="skip (d, e): the full program's compile")
-    p.add_argument("--transition", action="store_true",
-                   help="also time (a''), our env step without its auto-reset (Env.transition)")  # fmt: skip
-    p.add_argument("--backend", default="mjx")
-    p.add_argument("--deadline", type=float, default=1e9, help="stop timing after this many seconds")
-    p.add_argument("--force", action="store_true")
-    p.add_argument("--dump-hlo", action="store_true", help="write the stepping programs' optimised HLO to OUT/hlo")
-    cli.add_mjx_solver(p)
-    cli.add_mjx_linesearch_chunk(p)
-    cli.add_mjx_impl(p)
-    cli.add_start_pool(p)
-    cli.add_clip_actions(p)
-
-
 def preset_from_args(args) -> Preset:
+    """The preset `discount-jax bench`'s arguments (cli.py parses them) name, with their changes."""
     name = args.preset if args.preset != "auto" else ("gpu" if jax.default_backend() == "gpu" else "cpu")
+    if name not in PRESETS:
+        raise ValueError(f"--preset: unknown preset {name!r}; allowed: auto, {', '.join(PRESETS)}")
     preset = PRESETS[name]
     changes: dict[str, Any] = {}
     if args.tasks:
@@ -772,7 +751,8 @@ def preset_from_args(args) -> Preset:
     return dataclasses.replace(preset, **changes)
 
 
-def _bench(args) -> int:
+def run_from_args(args) -> int:
+    """`discount-jax bench` on its parsed arguments: the report in `args.out` (bench.json, bench.md)."""
     preset = preset_from_args(args)
     if args.backend not in envs.BACKENDS:
         raise ValueError(f"unknown backend {args.backend!r}; allowed: {', '.join(envs.BACKENDS)}")
@@ -791,6 +771,3 @@ def _bench(args) -> int:
     write(report)
     print(render_markdown(report))
     return 0
-
-
-cli.register("bench", _add_bench, _bench)

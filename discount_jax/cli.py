@@ -1,4 +1,8 @@
-"""The `discount-jax` command: train, sweep, plot, mrp, report, compact, bench."""
+"""The `discount-jax` command: train, sweep, plot, mrp, report, compact, bench.
+
+Every subcommand's parser and its handler are here; the library never imports this module.  A handler imports
+what it runs when it runs, so that `discount-jax --help` loads only what the parsers need.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +15,7 @@ from pathlib import Path
 from typing import Sequence
 
 from discount_jax import config as cfg
-from discount_jax import envs, interrupts, linesearch
+from discount_jax import envs, experiment as exp_mod, interrupts, linesearch
 
 DEBUG_ENV = "DISCOUNT_JAX_DEBUG"  # set to 1 for the traceback of an error the command reports in one line
 
@@ -230,17 +234,135 @@ def _compact(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"train": (_add_train, _train), "mrp": (_add_mrp, _mrp), "plot": (_add_plot, _plot),
-            "report": (_add_report, _report), "compact": (_add_compact, _compact)}
+def _add_sweep(sub) -> None:
+    p = sub.add_parser("sweep", help="run experiments' grids x seeds, with the learning-rate search")
+    p.add_argument("experiment", help="a name in experiments/, the path of an experiment file, a comma-separated "
+                                      "list of them or 'all' (the paper's figures): several share programs, outputs in OUT/NAME/")  # fmt: skip
+    p.add_argument("--scale", default="tiny", help=f"one of {', '.join(exp_mod.SCALES)}")
+    p.add_argument("--tasks", default=None, help="comma-separated tasks: run only these of the experiments' tasks")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--resume", action="store_true", help="continue a killed sweep in --out")
+    p.add_argument("--force", action="store_true", help="start anew in a non-empty --out")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-plot", action="store_true")
+    p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first")
+    p.add_argument("--envs-per-run", type=int, default=1, metavar="E",
+                   help="opt-in protocol: E envs per run, rollout length / E each (the same transitions per "
+                        "iteration, 1/E of the sequential steps); the paper's is 1")  # fmt: skip
+    add_mjx_solver(p)
+    add_mjx_linesearch_chunk(p)
+    add_mjx_impl(p)
+    add_start_pool(p)
+    add_clip_actions(p)
 
 
-def register(name: str, add, handler) -> None:
-    """Adds a subcommand (used by modules that bring their own, e.g. the sweep)."""
-    COMMANDS[name] = (add, handler)
+def experiments_named(spec: str) -> list[exp_mod.Experiment]:
+    """`NAME`, `PATH`, `A,B,...` or `all` (every figure of the paper in experiments/) -> the experiments."""
+    names = exp_mod.paper_experiments() if spec == "all" else [n.strip() for n in spec.split(",") if n.strip()]
+    if not names:
+        raise ValueError(f"no experiment in {spec!r}: give a name, a path, a comma-separated list or 'all'")
+    return [exp_mod.load_experiment(n) for n in names]
+
+
+def on_tasks(experiments: list[exp_mod.Experiment], tasks: tuple[str, ...], scale_name: str) -> list:
+    """The experiments restricted to `tasks` (those that run none of them are left out)."""
+    for task in tasks:
+        if task not in envs.TASKS:
+            raise ValueError(f"--tasks: unknown task {task!r}; allowed: {', '.join(envs.TASKS)}")
+    kept = [r for r in (e.on_tasks(tasks, scale_name) for e in experiments) if r is not None]
+    if not kept:
+        runs = sorted({t for e in experiments for t in e.tasks_at(scale_name)})
+        raise ValueError(f"--tasks {','.join(tasks)}: no experiment runs any of them at this scale (they run "
+                         f"{', '.join(runs)})")  # fmt: skip
+    return kept
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    import jax
+
+    from discount_jax import programs, sweep
+
+    if args.distributed:
+        jax.distributed.initialize()
+    experiments = experiments_named(args.experiment)
+    if args.tasks:
+        experiments = on_tasks(experiments, tuple(t.strip() for t in args.tasks.split(",") if t.strip()), args.scale)
+    scale = exp_mod.with_options(exp_mod.get_scale(args.scale), envs_per_run=args.envs_per_run,
+                                 mjx_solver=args.mjx_solver, mjx_linesearch_chunk=args.mjx_linesearch_chunk,
+                                 mjx_impl=args.mjx_impl, start_pool=args.start_pool,
+                                 clip_actions=args.clip_actions)  # fmt: skip
+    tasks = list(dict.fromkeys(t for e in experiments for t in e.tasks_at(args.scale)))
+    envs.check_mjx_options(tasks, "mjx", args.mjx_solver, args.mjx_linesearch_chunk, args.mjx_impl)
+    if args.mjx_impl == "warp":
+        programs.check_warp_devices(len(jax.devices()))
+    tables = sweep.run_sweeps(experiments, args.scale, args.out, scale=scale, resume=args.resume, force=args.force,
+                              progress=not args.no_progress, plot=not args.no_plot)  # fmt: skip
+    for experiment in experiments:
+        where = args.out if len(experiments) == 1 else args.out / experiment.name
+        _say_sweep_results(experiment, tables[experiment.name], where, figures=not args.no_plot)
+    if args.scale in exp_mod.NOT_PAPER_PROTOCOL:
+        print(f"scale {args.scale}: {exp_mod.NOT_PAPER_PROTOCOL[args.scale]}")
+    return 0
+
+
+def _say_sweep_results(experiment: exp_mod.Experiment, table, where: Path, *, figures: bool) -> None:
+    """An experiment's final metric per configuration, and where its outputs are."""
+    final = table[(table.stage == "final") & (table.iteration == table.iteration.max())]
+    seeds = final.groupby(["task", "flip", "config"], sort=False)["seed"].nunique()
+    summary = final.groupby(["task", "flip", "config"], sort=False)[experiment.metric].mean()
+    print(f"{experiment.name}: final {experiment.metric}, mean over {_count(seeds)} seeds per configuration "
+          f"(the last iteration of the final stage):\n{summary.to_string()}")  # fmt: skip
+    print(f"{experiment.name}: results in {where / 'results.csv'}, chosen learning rates in "
+          f"{where / 'chosen_lr.csv'}, configuration in {where / 'config.json'}")  # fmt: skip
+    drawn = sorted((where / "plots").glob("*.png")) if figures else []
+    if drawn:
+        print(f"{experiment.name}: figures {', '.join(str(f) for f in drawn)}")
+
+
+def _count(values) -> str:
+    """`n`, or `a-b` where the configurations have different counts."""
+    low, high = int(values.min()), int(values.max())
+    return f"{low}" if low == high else f"{low}-{high}"
+
+
+def _add_bench(sub) -> None:
+    p = sub.add_parser("bench", help="measure our trainer against raw MJX stepping and Brax's PPO")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--preset", default="auto", help="a preset of discount_jax.bench (cpu, gpu), or auto (the "
+                                                    "default): gpu on a GPU, else cpu")  # fmt: skip
+    p.add_argument("--tasks", default=None, help="comma-separated tasks (default: the preset's)")
+    p.add_argument("--runs", default=None, help="comma-separated run counts R (default: the preset's)")
+    p.add_argument("--steps", type=int, default=None, help="scan length T of the stepping programs")
+    p.add_argument("--no-brax", action="store_true")
+    p.add_argument("--brax-tasks", default=None,
+                   help="comma-separated MuJoCo tasks of (f), ours against Brax's PPO (default: halfcheetah)")  # fmt: skip
+    p.add_argument("--no-full-program", action="store_true", help="skip (d, e): the full program's compile")
+    p.add_argument("--transition", action="store_true",
+                   help="also time (a''), our env step without its auto-reset (Env.transition)")  # fmt: skip
+    p.add_argument("--backend", default="mjx")
+    p.add_argument("--deadline", type=float, default=1e9, help="stop timing after this many seconds")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--dump-hlo", action="store_true", help="write the stepping programs' optimised HLO to OUT/hlo")
+    add_mjx_solver(p)
+    add_mjx_linesearch_chunk(p)
+    add_mjx_impl(p)
+    add_start_pool(p)
+    add_clip_actions(p)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from discount_jax import bench
+
+    return bench.run_from_args(args)
+
+
+COMMANDS = {"train": (_add_train, _train), "sweep": (_add_sweep, _sweep), "plot": (_add_plot, _plot),
+            "mrp": (_add_mrp, _mrp), "report": (_add_report, _report), "compact": (_add_compact, _compact),
+            "bench": (_add_bench, _bench)}  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="discount-jax", description=__doc__)
+    parser = argparse.ArgumentParser(prog="discount-jax", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true",
                         help=f"show the traceback of an error reported in one line (or set {DEBUG_ENV}=1)")  # fmt: skip
     sub = parser.add_subparsers(dest="command", required=True)
@@ -252,7 +374,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Runs one command. Expected failures end in one line, `discount-jax CMD: error: ...`, exit 2; SIGINT and
     SIGTERM in one line that says what is on disk and how to continue, exit 130 and 143."""
-    _load_optional_commands()
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     debug = args.debug or os.environ.get(DEBUG_ENV, "") not in ("", "0")
@@ -301,15 +422,6 @@ def interrupted_line(args: argparse.Namespace, argv: list[str], stop: interrupts
     else:
         kept = "the files it had written are whole (each is written atomically)"
     return f"{head}; {kept}; run it again with: {shlex.join(['discount-jax', *argv])}"
-
-
-def _load_optional_commands() -> None:
-    for module in ("discount_jax.sweep", "discount_jax.bench"):
-        try:
-            __import__(module)
-        except ModuleNotFoundError as error:
-            if error.name != module:
-                raise
 
 
 if __name__ == "__main__":

@@ -29,11 +29,10 @@ from typing import Sequence
 import jax
 import pandas as pd
 
-from discount_jax import cli
-from discount_jax import envs, experiment as exp_mod, interrupts, merge, results
+from discount_jax import experiment as exp_mod
+from discount_jax import interrupts, merge, results
 from discount_jax.plan import STAGES, plan_stage
 from discount_jax.plan import StagePlan, stage_table  # noqa: F401 - `sweep.StagePlan`, `sweep.stage_table` for tests
-from discount_jax.programs import check_warp_devices
 from discount_jax.resume import identity, prepare
 from discount_jax.runner import stage_result
 from discount_jax.selection import choose_learning_rates, chosen_pairs
@@ -144,96 +143,3 @@ def _write_outputs(out: Path, experiment, recorded: dict, done: _Done, table: pd
         "device": results.device_description(), "stages": done.stages,
         "wall_time_s": time.perf_counter() - started,
     })  # fmt: skip
-
-
-# ---------------------------------------------------------------- command line
-
-
-def _add_sweep(sub) -> None:
-    p = sub.add_parser("sweep", help="run experiments' grids x seeds, with the learning-rate search")
-    p.add_argument("experiment", help="a name in experiments/, the path of an experiment file, a comma-separated "
-                                      "list of them or 'all' (the paper's figures): several share programs, outputs in OUT/NAME/")  # fmt: skip
-    p.add_argument("--scale", default="tiny", help=f"one of {', '.join(exp_mod.SCALES)}")
-    p.add_argument("--tasks", default=None, help="comma-separated tasks: run only these of the experiments' tasks")
-    p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--resume", action="store_true", help="continue a killed sweep in --out")
-    p.add_argument("--force", action="store_true", help="start anew in a non-empty --out")
-    p.add_argument("--no-progress", action="store_true")
-    p.add_argument("--no-plot", action="store_true")
-    p.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first")
-    p.add_argument("--envs-per-run", type=int, default=1, metavar="E",
-                   help="opt-in protocol: E envs per run, rollout length / E each (the same transitions per "
-                        "iteration, 1/E of the sequential steps); the paper's is 1")  # fmt: skip
-    cli.add_mjx_solver(p)
-    cli.add_mjx_linesearch_chunk(p)
-    cli.add_mjx_impl(p)
-    cli.add_start_pool(p)
-    cli.add_clip_actions(p)
-
-
-def experiments_named(spec: str) -> list[exp_mod.Experiment]:
-    """`NAME`, `PATH`, `A,B,...` or `all` (every figure of the paper in experiments/) -> the experiments."""
-    names = exp_mod.paper_experiments() if spec == "all" else [n.strip() for n in spec.split(",") if n.strip()]
-    if not names:
-        raise ValueError(f"no experiment in {spec!r}: give a name, a path, a comma-separated list or 'all'")
-    return [exp_mod.load_experiment(n) for n in names]
-
-
-def on_tasks(experiments: list[exp_mod.Experiment], tasks: tuple[str, ...], scale_name: str) -> list:
-    """The experiments restricted to `tasks` (those that run none of them are left out)."""
-    for task in tasks:
-        if task not in envs.TASKS:
-            raise ValueError(f"--tasks: unknown task {task!r}; allowed: {', '.join(envs.TASKS)}")
-    kept = [r for r in (e.on_tasks(tasks, scale_name) for e in experiments) if r is not None]
-    if not kept:
-        runs = sorted({t for e in experiments for t in e.tasks_at(scale_name)})
-        raise ValueError(f"--tasks {','.join(tasks)}: no experiment runs any of them at this scale (they run "
-                         f"{', '.join(runs)})")  # fmt: skip
-    return kept
-
-
-def _sweep(args) -> int:
-    if args.distributed:
-        jax.distributed.initialize()
-    experiments = experiments_named(args.experiment)
-    if args.tasks:
-        experiments = on_tasks(experiments, tuple(t.strip() for t in args.tasks.split(",") if t.strip()), args.scale)
-    scale = exp_mod.with_options(exp_mod.get_scale(args.scale), envs_per_run=args.envs_per_run,
-                                 mjx_solver=args.mjx_solver, mjx_linesearch_chunk=args.mjx_linesearch_chunk,
-                                 mjx_impl=args.mjx_impl, start_pool=args.start_pool,
-                                 clip_actions=args.clip_actions)  # fmt: skip
-    tasks = list(dict.fromkeys(t for e in experiments for t in e.tasks_at(args.scale)))
-    envs.check_mjx_options(tasks, "mjx", args.mjx_solver, args.mjx_linesearch_chunk, args.mjx_impl)
-    if args.mjx_impl == "warp":
-        check_warp_devices(len(jax.devices()))
-    options = dict(scale=scale, resume=args.resume, force=args.force, progress=not args.no_progress,
-                   plot=not args.no_plot)  # fmt: skip
-    if len(experiments) == 1:
-        tables = {experiments[0].name: run_sweep(experiments[0], args.scale, args.out, **options)}
-    else:
-        tables = run_sweeps(experiments, args.scale, args.out, **options)
-    for experiment in experiments:
-        table = tables[experiment.name]
-        where = args.out if len(experiments) == 1 else args.out / experiment.name
-        final = table[(table.stage == "final") & (table.iteration == table.iteration.max())]
-        seeds = final.groupby(["task", "flip", "config"], sort=False)["seed"].nunique()
-        summary = final.groupby(["task", "flip", "config"], sort=False)[experiment.metric].mean()
-        print(f"{experiment.name}: final {experiment.metric}, mean over {_count(seeds)} seeds per configuration "
-              f"(the last iteration of the final stage):\n{summary.to_string()}")  # fmt: skip
-        print(f"{experiment.name}: results in {where / 'results.csv'}, chosen learning rates in "
-              f"{where / 'chosen_lr.csv'}, configuration in {where / 'config.json'}")  # fmt: skip
-        figures = sorted((where / "plots").glob("*.png")) if not args.no_plot else []
-        if figures:
-            print(f"{experiment.name}: figures {', '.join(str(f) for f in figures)}")
-    if args.scale in exp_mod.NOT_PAPER_PROTOCOL:
-        print(f"scale {args.scale}: {exp_mod.NOT_PAPER_PROTOCOL[args.scale]}")
-    return 0
-
-
-def _count(values: pd.Series) -> str:
-    """`n`, or `a-b` where the configurations have different counts."""
-    low, high = int(values.min()), int(values.max())
-    return f"{low}" if low == high else f"{low}-{high}"
-
-
-cli.register("sweep", _add_sweep, _sweep)

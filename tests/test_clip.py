@@ -26,7 +26,6 @@ def test_the_clip_is_the_default_in_every_entry_point():
 
 @pytest.mark.parametrize("command", ["train", "sweep", "bench"])
 def test_no_clip_actions_flag_opts_out_and_its_absence_clips(command):
-    cli._load_optional_commands()
     parser = cli.build_parser()
     required = {"train": ["--task", "probe"], "sweep": ["ppo-gamma"], "bench": []}[command]
     base = [command, *required, "--out", "x"]

@@ -1,4 +1,5 @@
-"""Issue 4: a tiny sweep end to end, the search -> final hand-off, resume, sharding, refusing to overwrite."""
+"""A tiny sweep end to end: the search -> final hand-off, resume and its identity, sharding, refusing to overwrite,
+and the package's layering (no module imports the command line)."""
 
 import dataclasses
 import json
@@ -259,9 +260,9 @@ def test_merge_plans_groups_the_paper_by_shapes_and_keeps_each_shared_run_once()
     assert len(aux.runs) == len(plans["aux"].runs)  # aux-episode-length is aux on ant
     with pytest.raises(ValueError, match="cannot share a program"):
         merge.merge_plans({"ppo-gamma": plans["ppo-gamma"], "td-ex-1": plans["td-ex-1"]})
-    assert len(sweep.experiments_named("all")) == 10 and len(sweep.experiments_named("aux, td-vs-mc")) == 2
+    assert len(cli.experiments_named("all")) == 10 and len(cli.experiments_named("aux, td-vs-mc")) == 2
     with pytest.raises(ValueError, match="no experiment in ','"):
-        sweep.experiments_named(",")
+        cli.experiments_named(",")
 
 
 def test_refuses_to_overwrite_an_existing_output_directory(experiment_file, tmp_path):
@@ -342,6 +343,28 @@ def test_python_dash_m_is_the_command_with_every_subcommand():
         assert command in out.stdout
 
 
+def test_no_library_module_imports_the_command_line_and_no_imports_form_a_cycle():
+    import ast
+    import pathlib
+
+    package = pathlib.Path(sweep.__file__).parent
+    imports = {}
+    for path in package.glob("*.py"):  # every import, the lazy ones inside functions too
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module == "discount_jax":
+                found |= {alias.name for alias in node.names}
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("discount_jax."):
+                found.add(node.module.split(".")[1])
+        imports[path.stem] = found - {path.stem}
+    assert sorted(m for m, found in imports.items() if "cli" in found) == ["__main__"]
+
+    def reaches(start, module, seen):
+        return any(d == module or (d not in seen and reaches(d, module, seen | {d})) for d in imports.get(start, ()))
+
+    assert [m for m in imports if reaches(m, m, {m})] == []
+
+
 def test_resume_accepts_a_sweep_begun_before_an_option_existed_and_names_what_differs(tmp_path):
     import dataclasses
 
@@ -415,19 +438,19 @@ def test_the_fast_scale_is_the_paper_protocol_with_16_envs_per_run():
 
 
 def test_tasks_restrict_the_experiments_and_a_sweep_resumes_only_with_the_same_tasks(tmp_path):
-    both = sweep.experiments_named("ppo-gamma,aux")
-    kept = sweep.on_tasks(both, ("ant",), "paper")
+    both = cli.experiments_named("ppo-gamma,aux")
+    kept = cli.on_tasks(both, ("ant",), "paper")
     assert [(e.name, e.tasks_at("paper")) for e in kept] == [("ppo-gamma", ("ant",)), ("aux", ("ant",))]
-    assert [e.name for e in sweep.on_tasks(both, ("hopper",), "paper")] == ["ppo-gamma"]  # aux has no hopper
+    assert [e.name for e in cli.on_tasks(both, ("hopper",), "paper")] == ["ppo-gamma"]  # aux has no hopper
     with pytest.raises(ValueError, match="unknown task 'cheetah'"):
-        sweep.on_tasks(both, ("cheetah",), "paper")
+        cli.on_tasks(both, ("cheetah",), "paper")
     with pytest.raises(ValueError, match="no experiment runs any of them at this scale"):
-        sweep.on_tasks(both, ("hopper",), "tiny")
+        cli.on_tasks(both, ("hopper",), "tiny")
     out = tmp_path / "s"
-    first = resume.identity(sweep.on_tasks(both, ("ant",), "paper"), "paper", E.SCALES["paper"])
+    first = resume.identity(cli.on_tasks(both, ("ant",), "paper"), "paper", E.SCALES["paper"])
     assert first["tasks"] == ["ant"]
     resume.prepare(out, first, resume=False, force=False)
-    other = resume.identity(sweep.on_tasks(both, ("ant", "halfcheetah"), "paper"), "paper", E.SCALES["paper"])
+    other = resume.identity(cli.on_tasks(both, ("ant", "halfcheetah"), "paper"), "paper", E.SCALES["paper"])
     with pytest.raises(ValueError, match="differs in tasks"):
         resume.prepare(out, other, resume=True, force=False)
     resume.prepare(out, first, resume=True, force=False)
@@ -440,7 +463,7 @@ def test_resume_refuses_a_directory_that_holds_no_sweep(tmp_path, make):
         out.mkdir()
     if make == "other files":
         (out / "notes.txt").write_text("mine\n")
-    identity = resume.identity(sweep.experiments_named("ppo-gamma"), "tiny", E.SCALES["tiny"])
+    identity = resume.identity(cli.experiments_named("ppo-gamma"), "tiny", E.SCALES["tiny"])
     what = "does not exist" if make == "missing" else "holds no sweep"
     with pytest.raises(ValueError, match=f"--resume: .*typo {what}.*nothing to resume"):
         resume.prepare(out, identity, resume=True, force=False)
