@@ -1,10 +1,14 @@
 """A sweep's directory: the identity it records in `sweep.json`, and which sweep may resume there.
 
-A sweep writes its identity (experiments, scale, the scale's values, the start scheme, the tasks) before it
-runs anything; `--resume` continues only a sweep of the same identity, so that a typo in a flag never mixes
-two sweeps' runs in one directory.  Options that change how values are computed but not the values
-(`SAME_VALUES`) may differ.  A scale option added after a sweep began is absent from its marker and counts as
-its default then (`ABSENT_MEANS`, else its `Scale` default).
+A sweep writes its identity (experiments, scale, the scale's values, the start scheme, the tasks, and the
+identity's `format`) before it runs anything; `--resume` continues only a sweep of the same identity, so
+that a typo in a flag never mixes two sweeps' runs in one directory.  Options that change how values are
+computed but not the values (`SAME_VALUES`) may differ.
+
+`FORMAT` numbers what the identity holds and means, and goes up when that changes: a marker of another
+format is refused with a message that says so.  Markers written before the identity had a format are
+read through the one translation kept for them (`_from_unversioned`): sweeps begun then still resume, and
+their marker is rewritten in the current format.
 """
 
 from __future__ import annotations
@@ -20,15 +24,16 @@ import jax
 from discount_jax import envs, experiment as exp_mod, results
 from discount_jax.checkpoints import check_checkpoints
 
+FORMAT = 1  # of the identity in sweep.json: a scale option added, or a new meaning of one, is a new format
 SAME_VALUES = {"mjx_linesearch_chunk"}  # scale options a resumed sweep may change: same values (linesearch.py)
-# Scale options whose default changed after they were added: absent from a marker means the old default.
-# (`start_pool` was 0 before it had a default of None, a pool of 8 on the MuJoCo tasks; actions were
-# unclipped before `clip_actions` existed.)
+# Unversioned markers: scale options whose default changed after they were added, and what their absence
+# means (`start_pool` was 0 before it had a default of None, a pool of 8 on the MuJoCo tasks; actions were
+# unclipped before `clip_actions` existed).  Any other absent option had its `Scale` default.
 ABSENT_MEANS = {"start_pool": 0, "clip_actions": False}
 
 
 def identity(experiments: Sequence[exp_mod.Experiment], scale_name: str, scale: exp_mod.Scale) -> dict:
-    """What `sweep.json` records of a sweep: a resume must match it (`_differences`)."""
+    """What `sweep.json` records of a sweep: a resume must match it (`differences`)."""
     names = ",".join(e.name for e in experiments)
     values = dataclasses.asdict(scale)
     # The start pool as it resolves for the sweep's tasks, so that the default and `--start-pool 8` are one sweep.
@@ -37,8 +42,8 @@ def identity(experiments: Sequence[exp_mod.Experiment], scale_name: str, scale: 
     if len(pools) == 1:
         values["start_pool"] = pools.pop()
     # How start states are drawn changes every value: a sweep begun otherwise cannot resume (its checkpoints differ too).
-    return {"experiment": names, "scale": scale_name, "scale_values": values, "env_starts": envs.START_SCHEME,
-            "tasks": sorted(tasks)}
+    return {"format": FORMAT, "experiment": names, "scale": scale_name, "scale_values": values,
+            "env_starts": envs.START_SCHEME, "tasks": sorted(tasks)}  # fmt: skip
 
 
 def prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
@@ -53,19 +58,7 @@ def prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
                          "a sweep there")  # fmt: skip
     results.prepare_out_dir(out, force=force, resume=resume, resumable=True)
     if resume:
-        previous = json.loads(marker.read_text())
-        differences = _differences(previous, json.loads(json.dumps(identity)))
-        if differences:
-            why = ""
-            if "clip_actions" in differences:
-                was = previous.get("scale_values", {}).get("clip_actions", ABSENT_MEANS["clip_actions"])
-                why = (f"; its runs {'clipped' if was else 'did not clip'} actions to the action range, so its "
-                       f"runs are different runs: resume {'without' if was else 'with'} --no-clip-actions, or "
-                       "start anew in another directory")  # fmt: skip
-            raise ValueError(f"{out} holds a different sweep ({previous['experiment']} at {previous['scale']}; "
-                             f"differs in {', '.join(differences)}); resume needs the same experiment, scale "
-                             f"and options{why}")  # fmt: skip
-    if resume:
+        _check_same_sweep(out, json.loads(marker.read_text()), json.loads(json.dumps(identity)))
         check_checkpoints(out)
     if force:
         for name in ("checkpoints", "stages", "plots"):
@@ -74,21 +67,52 @@ def prepare(out: Path, identity: dict, *, resume: bool, force: bool) -> None:
         results.atomic_write_json(marker, identity)
 
 
-def _differences(previous: dict, now: dict) -> list[str]:
-    """Names of what differs between two sweep identities.
+def _check_same_sweep(out: Path, previous: dict, now: dict) -> None:
+    """Raises `ValueError` unless the marker `previous` in `out` is the sweep `now`, saying what differs."""
+    version = previous.get("format")
+    if version is not None and version != FORMAT:
+        raise ValueError(f"{out} holds a sweep of format {version} (its sweep.json), which this version of "
+                         f"discount-jax does not read (it writes format {FORMAT}): resume it with the version "
+                         "that began it, or start anew in another directory")  # fmt: skip
+    if version is None:
+        previous = _from_unversioned(previous, now)
+    differences = _differences(previous, now)
+    if not differences:
+        return
+    why = ""
+    if "clip_actions" in differences:
+        was = previous.get("scale_values", {}).get("clip_actions")
+        why = (f"; its runs {'clipped' if was else 'did not clip'} actions to the action range, so its runs are "
+               f"different runs: resume {'without' if was else 'with'} --no-clip-actions, or start anew in "
+               "another directory")  # fmt: skip
+    raise ValueError(f"{out} holds a different sweep ({previous['experiment']} at {previous['scale']}; differs in "
+                     f"{', '.join(differences)}); resume needs the same experiment, scale and options{why}")  # fmt: skip
 
-    A scale option added after a sweep began is absent from its marker: absent counts as the
-    option's default (e.g. `mjx_solver=None`), so such a sweep still resumes, or the default it had then
-    (`ABSENT_MEANS`).  Options that change how values are computed but not the values (`SAME_VALUES`)
-    may differ.
+
+def _differences(previous: dict, now: dict) -> list[str]:
+    """Names of what differs between two identities of one format: top-level keys, then scale values."""
+    keys = [k for k in ("experiment", "scale", "env_starts", "tasks") if k in previous or k in now]
+    keys += sorted((set(previous) | set(now)) - {*keys, "format", "scale_values"})
+    names = [k for k in keys if previous.get(k) != now.get(k)]
+    old, new = previous.get("scale_values", {}), now.get("scale_values", {})
+    names += [k for k in sorted((set(old) | set(new)) - SAME_VALUES) if old.get(k) != new.get(k)]
+    return names
+
+
+def _from_unversioned(previous: dict, now: dict) -> dict:
+    """A marker written before the identity had a format, in the current format's terms.
+
+    A scale option the sweep predates is absent from its marker: it ran as the option's `Scale` default
+    runs, except where that default has changed since (`ABSENT_MEANS`).  Its tasks were recorded only once
+    `--tasks` existed; before, they were not compared, and still are not.
     """
-    names = [k for k in ("experiment", "scale", "env_starts") if previous.get(k) != now.get(k)]
-    if "tasks" in previous and previous["tasks"] != now.get("tasks"):  # recorded since `--tasks` exists
-        names.append("tasks")
     defaults = {f.name: f.default for f in dataclasses.fields(exp_mod.Scale) if f.default is not dataclasses.MISSING}
     defaults.update(ABSENT_MEANS)
-    old, new = previous.get("scale_values", {}), now["scale_values"]
-    for key in sorted((set(old) | set(new)) - SAME_VALUES):
-        if old.get(key, json.loads(json.dumps(defaults.get(key)))) != new.get(key):
-            names.append(key)
-    return names
+    old = dict(previous.get("scale_values", {}))
+    for key in now.get("scale_values", {}):
+        if key not in old and key in defaults:
+            old[key] = json.loads(json.dumps(defaults[key]))
+    upgraded = {**previous, "scale_values": old}
+    if "tasks" not in previous and "tasks" in now:
+        upgraded["tasks"] = now["tasks"]
+    return upgraded

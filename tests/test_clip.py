@@ -110,8 +110,8 @@ def _marker(tmp_path, clip_actions):
     scale = exp_mod.SCALES["tiny"] if clip_actions is None else exp_mod.with_options(
         exp_mod.SCALES["tiny"], clip_actions=clip_actions)  # fmt: skip
     identity = resume.identity([experiment], "tiny", scale)
-    if clip_actions is None:
-        del identity["scale_values"]["clip_actions"]
+    if clip_actions is None:  # such a marker also predates the identity's format number
+        del identity["scale_values"]["clip_actions"], identity["format"]
     out = tmp_path / "sweep"
     out.mkdir()
     (out / "sweep.json").write_text(json.dumps(identity))

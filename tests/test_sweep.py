@@ -414,6 +414,37 @@ def test_resume_accepts_a_sweep_begun_before_an_option_existed_and_names_what_di
         resume.prepare(tmp_path, now, resume=True, force=False)
 
 
+def test_resume_compares_an_identity_of_the_format_exactly_and_refuses_another_format(tmp_path):
+    tiny, ppo_gamma = E.SCALES["tiny"], [E.load_experiment("ppo-gamma")]
+    now = resume.identity(ppo_gamma, "tiny", tiny)
+    assert now["format"] == resume.FORMAT
+    marker = tmp_path / "sweep.json"
+    marker.write_text(json.dumps(now))
+    resume.prepare(tmp_path, now, resume=True, force=False)
+    chunk = resume.identity(ppo_gamma, "tiny", E.with_options(tiny, mjx_linesearch_chunk=0))  # the same values
+    resume.prepare(tmp_path, chunk, resume=True, force=False)
+    # An identity of the format records every option: one absent from it differs (it is not taken as its default).
+    missing = json.loads(json.dumps(now))
+    del missing["scale_values"]["mjx_impl"]
+    marker.write_text(json.dumps(missing))
+    with pytest.raises(ValueError, match="differs in mjx_impl"):
+        resume.prepare(tmp_path, now, resume=True, force=False)
+    # Another format is refused, saying which and what to do, and the marker is left as it was.
+    other = json.dumps({**now, "format": resume.FORMAT + 1})
+    marker.write_text(other)
+    with pytest.raises(ValueError, match=f"holds a sweep of format {resume.FORMAT + 1} .* does not read .*writes "
+                                         f"format {resume.FORMAT}.*version that began it.*start anew"):  # fmt: skip
+        resume.prepare(tmp_path, now, resume=True, force=False)
+    assert marker.read_text() == other
+    # A sweep begun before the format (no `format`, no `tasks`, an option it predates) resumes, and its marker
+    # is rewritten in the current format.
+    unversioned = {k: v for k, v in json.loads(json.dumps(now)).items() if k not in ("format", "tasks")}
+    del unversioned["scale_values"]["mjx_impl"]
+    marker.write_text(json.dumps(unversioned))
+    resume.prepare(tmp_path, now, resume=True, force=False)
+    assert json.loads(marker.read_text()) == json.loads(json.dumps(now))
+
+
 def test_a_warp_sweep_program_is_sized_for_its_runs_on_one_device_only():
     from discount_jax import config as cfg
 
