@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One device call running a benchmark script with brax and mujoco installed, e.g. from the device tool (carry [".whl"]):
-#   bash benchmarks/device_python.sh benchmarks/linesearch_iters.py --task halfcheetah --envs 1050 --chunk 8 --out $OUT/ls
+#   bash benchmarks/device_python.sh benchmarks/pool_ab.py --task walker2d --runs 150 --count 256 --out $OUT/pool
 # Output goes to the terminal and to $OUT/python.log (warnings dropped), and all of it to $OUT/python-full.log
 # (MuJoCo Warp's kernels print their overflow and iteration-limit warnings there).
 set -uo pipefail

@@ -6,7 +6,7 @@
 # Both are kept out of git. Then, on one warm machine (it stays warm 30 s after a call):
 #   call 1, carry [".whl", ".warpa"]: "bash benchmarks/device_warp.sh stash; <anything else>"
 #   call 2, carry [".warpb"]:         "bash benchmarks/device_warp.sh stash && bash benchmarks/device_warp.sh install
-#                                      && bash benchmarks/device_python.sh benchmarks/warp_latency.py --out $OUT/warp"
+#                                      && REPRO_IMPL=warp bash benchmarks/device_reproduce.sh"
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 for d in .warpa .warpb; do grep -qx "/$d/" .git/info/exclude 2>/dev/null || echo "/$d/" >> .git/info/exclude; done

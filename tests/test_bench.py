@@ -211,59 +211,6 @@ def _benchmark_script(name: str):
     return module
 
 
-def test_profile_step_reads_the_kernels_of_each_program_back_from_the_profiler(tmp_path):
-    # The GPU tool at a tiny size on the CPU: the kernels (XLA's thunks here) of each stepping program,
-    # their device time, and the ops named by their JAX source.
-    ps = _benchmark_script("profile_step")
-    with pytest.raises(ValueError, match="each must be one of raw, transition"):
-        ps.check_programs(["raw", "policy"])
-    report = ps.profile("probe", 2, 4, ["raw", "env"], trace_root=str(tmp_path), log=lambda m: None)
-    raw, env = report["programs"]["raw"], report["programs"]["env"]
-    for p in (raw, env):
-        assert p["kernels_per_step"] > 0 and p["busy_ms_per_step"] > 0 and p["unprofiled_ms_per_step"] > 0
-        assert p["top"] and all(t["ms_per_step"] >= 0 and t["kernels_per_step"] > 0 for t in p["top"])
-        assert p["host_events"]
-    # Our env step runs the raw step and more (time feature, limit, reset's branch): more kernels.
-    assert env["kernels_per_step"] > raw["kernels_per_step"]
-    text = ps.render(report)
-    assert "| raw |" in text and "| env |" in text and "the ops with the most device time" in text
-
-
-def test_warp_latency_builds_brax_models_and_reports_fidelity_and_what_it_could_not_time():
-    # The GPU-only script's CPU side, nothing compiled: Brax's MJX solver options reach the MjModel both
-    # implementations build from, warp runs here (the test extra installs it), and the fidelity sums are the stated ones.
-    wl = _benchmark_script("warp_latency")
-    model, n_frames = wl.brax_model("ant")
-    assert (model.opt.iterations, model.opt.ls_iterations, n_frames) == (1, 4, 5)
-    assert wl.brax_model("halfcheetah")[0].opt.ls_iterations == 50
-    assert wl.warp_available() is None  # the test extra installs warp-lang (it runs on the CPU)
-    x = {"start": [1.0, 3.0]}  # mean 2
-    rows = [{"impl": "jax", "x_after_1000": {**x, "perturbed": [1.0, 2.0]}},
-            {"impl": "warp", "x_after_1000": {"start": [2.0, 3.0]}}]
-    got = wl.fidelity(rows)
-    assert got == pytest.approx({"jax_mean_x": 2.0, "chaos_1e-6": 0.25, "warp_vs_jax": 0.25, "warp_mean_x": 2.5})
-    assert wl.fidelity(rows[1:]) is None
-    row = dict(impl="jax", batch=4, ms_per_env_step=2.0, env_steps_per_s=2000.0, compile_s=1.0)
-    text = wl.render({"env": "cpu", "tasks": {"ant": {"rows": [row], "missing": {"warp": "no warp"}, "fidelity": got,
-                                                   "opt_iterations": 1, "opt_ls_iterations": 4}}})
-    assert "| ant | jax | 4 | 2.000 | 2,000 | 1.0 |" in text and "not timed: no warp" in text and "25.0 %" in text
-    assert "ant 1/4" in text
-
-
-def test_warp_latency_times_warp_end_to_end_on_the_cpu(tmp_path):
-    # The script's main path on warp alone (no MJX JAX compile): a row per batch, none missing, and the table.
-    wl = _benchmark_script("warp_latency")
-    out = tmp_path / "warp"
-    assert wl.main(["--tasks", "halfcheetah", "--batches", "2", "--impls", "warp", "--steps", "2",
-                    "--fidelity-batch", "0", "--out", str(out)]) == 0  # fmt: skip
-    report = json.loads((out / "warp_latency.json").read_text())
-    entry = report["tasks"]["halfcheetah"]
-    assert entry["missing"] == {} and [(r["impl"], r["batch"]) for r in entry["rows"]] == [("warp", 2)]
-    assert (entry["opt_iterations"], entry["opt_ls_iterations"], entry["n_frames"]) == (4, 50, 5)
-    assert entry["rows"][0]["ms_per_env_step"] > 0 and "warp-lang 1.18.0" in report["env"]
-    assert "| halfcheetah | warp | 2 |" in (out / "warp_latency.md").read_text()
-
-
 def test_pool_ab_counts_the_steps_with_an_end_and_with_a_refill():
     # Probe episodes of 4 steps, all envs in step: ends on steps 4, 8, 12 (3 envs each). A pool of 2 holds
     # episodes 1-2, so the second end (step 8) refills it; the third end takes from the new pool.
