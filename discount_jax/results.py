@@ -95,8 +95,17 @@ def atomic_write_table(path: Path, table: pd.DataFrame) -> None:
         raise ValueError(f"unknown table format {path.suffix!r} for {path}; allowed: .csv, .csv.gz, .parquet")
 
 
+def is_unfinished_write(path: Path) -> bool:
+    """A temporary file of `atomic_write_bytes` that a kill left behind (it never replaced its target)."""
+    name = Path(path).name
+    return name.startswith(".") and name.endswith(".tmp") and Path(path).is_file()
+
+
 def prepare_out_dir(out: Path, *, force: bool = False, resume: bool = False, resumable: bool = False) -> Path:
     """Creates `out`, refusing an existing non-empty directory unless `force` or `resume`.
+
+    A directory that holds only the temporary files of writes cut short by a kill counts as empty: a sweep
+    killed while writing its marker starts again in it.
 
     The refusal names the flags of the command that writes it: `--resume` only where the command has it
     (`resumable`), `--force` always.
@@ -104,7 +113,7 @@ def prepare_out_dir(out: Path, *, force: bool = False, resume: bool = False, res
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"{out} exists and is not a directory")
-    if out.exists() and any(out.iterdir()) and not (force or resume):
+    if out.exists() and any(not is_unfinished_write(p) for p in out.iterdir()) and not (force or resume):
         hint = "pass --resume to continue it or --force to start anew" if resumable else "pass --force to overwrite it"
         raise FileExistsError(f"output directory {out} already holds results; {hint}")
     out.mkdir(parents=True, exist_ok=True)

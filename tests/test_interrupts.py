@@ -90,3 +90,13 @@ def test_plot_of_a_directory_without_results_says_so(tmp_path, capsys):
     code, err = run_cli(["plot", str(tmp_path / "sweep")], capsys)
     assert code == 2 and "holds no results" in err and f"it holds results in: {tmp_path / 'sweep' / 'ppo-gamma'}" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_a_directory_holding_only_a_write_cut_short_counts_as_empty(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / ".sweep.json.abcd1234.tmp").write_text("{")  # a kill between mkstemp and os.replace
+    assert results.prepare_out_dir(out) == out
+    (out / "results.csv").write_text("task\n")
+    with pytest.raises(FileExistsError, match="already holds results; pass --force"):
+        results.prepare_out_dir(out)
