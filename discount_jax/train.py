@@ -8,10 +8,12 @@ critic (always) and the actor (unless the KL gate closes).  Iterations are a
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, Callable, NamedTuple
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 import optax
 from flax import struct
@@ -67,31 +69,53 @@ def _all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
 
 
-def pack_by_dtype(tree: Any) -> tuple[tuple[jax.Array, ...], Callable[[tuple[jax.Array, ...]], Any]]:
-    """Leaves `[E, ...]` of `tree` as one `[E, F]` array per dtype, and `unpack` for their `[K, E, F]` stacks.
+@dataclasses.dataclass(frozen=True)
+class DtypePacking:
+    """Where each leaf `[E, ...]` of a pytree lies in one `[E, F]` array per dtype: shapes only, static.
 
     `unpack(stack(pack(tree)))` is `stack(tree)` exactly (concatenation and slicing only).  A `scan`
     writes each array it stacks with one dynamic-update-slice per step, which XLA on the GPU runs
     outside its CUDA graphs, asynchronously (a profile of the rollout, BENCHMARKS.md): the
     rollout's six stored outputs (nine with TD-Ex's successors) become two writes per step.
     """
-    leaves, treedef = jax.tree.flatten(tree)
-    n = leaves[0].shape[0]
-    groups: dict[Any, list[jax.Array]] = {}
-    layout = []  # per leaf: (dtype, offset in its group, shape after the leading axis)
-    for leaf in leaves:
-        group = groups.setdefault(leaf.dtype, [])
-        layout.append((leaf.dtype, sum(math.prod(x.shape[1:]) for x in group), leaf.shape[1:]))
-        group.append(leaf)
-    dtypes = list(groups)
-    packed = tuple(jnp.concatenate([x.reshape(n, math.prod(x.shape[1:])) for x in groups[d]], axis=1) for d in dtypes)
 
-    def unpack(stacks: tuple[jax.Array, ...]) -> Any:
-        by_dtype = dict(zip(dtypes, stacks))
-        parts = [by_dtype[d][:, :, o : o + math.prod(shape)] for d, o, shape in layout]
-        return jax.tree.unflatten(treedef, [x.reshape(x.shape[:2] + shape) for x, (_, _, shape) in zip(parts, layout)])
+    treedef: Any
+    dtypes: tuple[Any, ...]  # the packed arrays' dtypes, in the order of their first leaf
+    slots: tuple[tuple[Any, int, tuple[int, ...]], ...]  # per leaf: (dtype, offset in its array, shape after E)
 
-    return packed, unpack
+    @classmethod
+    def of(cls, tree: Any) -> "DtypePacking":
+        """The packing of `tree`'s leaves: arrays, or their shapes and dtypes (as `jax.eval_shape` gives them)."""
+        leaves, treedef = jax.tree.flatten(tree)
+        widths: dict[Any, int] = {}
+        slots = []
+        for leaf in leaves:
+            slots.append((leaf.dtype, widths.get(leaf.dtype, 0), tuple(leaf.shape[1:])))
+            widths[leaf.dtype] = widths.get(leaf.dtype, 0) + math.prod(leaf.shape[1:])
+        return cls(treedef, tuple(widths), tuple(slots))
+
+    def pack(self, tree: Any) -> tuple[jax.Array, ...]:
+        """One `[E, F]` array per dtype from `tree`, which has the structure and shapes this packing was made of."""
+        leaves, treedef = jax.tree.flatten(tree)
+        got = [(x.dtype, tuple(x.shape[1:])) for x in leaves]
+        if treedef != self.treedef or got != [(dtype, shape) for dtype, _, shape in self.slots]:
+            raise ValueError(f"pack: a tree {treedef} of leaves {got}, not the packing's {self.treedef}, {self.slots}")
+        n = leaves[0].shape[0]
+        group = lambda d: [x.reshape(n, math.prod(x.shape[1:])) for x in leaves if x.dtype == d]
+        return tuple(jnp.concatenate(group(d), axis=1) for d in self.dtypes)
+
+    def unpack(self, stacks: tuple[jax.Array, ...]) -> Any:
+        """The tree of `[K, E, ...]` leaves from the packed arrays' `[K, E, F]` stacks."""
+        by_dtype = dict(zip(self.dtypes, stacks))
+        parts = [by_dtype[d][:, :, o : o + math.prod(shape)] for d, o, shape in self.slots]
+        leaves = [x.reshape(x.shape[:2] + shape) for x, (_, _, shape) in zip(parts, self.slots)]
+        return jax.tree.unflatten(self.treedef, leaves)
+
+
+def pack_by_dtype(tree: Any) -> tuple[tuple[jax.Array, ...], Callable[[tuple[jax.Array, ...]], Any]]:
+    """`tree`'s leaves `[E, ...]` packed, one `[E, F]` array per dtype, and `unpack` for their `[K, E, F]` stacks."""
+    packing = DtypePacking.of(tree)
+    return packing.pack(tree), packing.unpack
 
 
 def make_trainer(static: cfg.StaticConfig) -> Trainer:
@@ -202,16 +226,19 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
         key_rollout, key_epochs, key = jax.random.split(state.key, 3)
         actor_params = networks.sync_aux_head(state.actor_params)  # AuxPPO: theta' <- theta
         carry = (state.env_state, state.obs, state.normalizer, state.episodes, key_rollout)
-        unpack = []  # the stored outputs' layout, static: known once the scan has traced its body
+        # The stored outputs' layout, from their shapes in a trace of one step made before the scan.  The scan's
+        # body replays that trace instead of tracing the env's step again (tracing an MJX step takes seconds).
+        one_step = lambda c, h, p: rollout_step(c, None, h, p)
+        traced, shapes = jax.make_jaxpr(one_step, return_shape=True)(carry, hp, actor_params)
+        packing, out_tree = DtypePacking.of(shapes[1]), jax.tree.structure(shapes)
 
-        def step(c, x):
-            c, stored = rollout_step(c, x, hp, actor_params)
-            packed, unpacker = pack_by_dtype(stored)
-            unpack[:] = [unpacker]
-            return c, packed
+        def step(c, _):
+            flat = jax.extend.core.jaxpr_as_fun(traced)(*jax.tree.leaves((c, hp, actor_params)))
+            c, stored = jax.tree.unflatten(out_tree, flat)
+            return c, packing.pack(stored)
 
         (env_state, obs, normalizer, episodes, _), packed = lax.scan(step, carry, None, static.rollout_length)
-        stored = unpack[0](packed)
+        stored = packing.unpack(packed)
         rolled = state.replace(
             actor_params=actor_params, env_state=env_state, obs=obs, normalizer=normalizer, episodes=episodes, key=key
         )

@@ -238,3 +238,15 @@ def test_pack_by_dtype_round_trips_stacked_outputs_exactly():
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         assert g.dtype == w.dtype and g.shape == w.shape
         np.testing.assert_array_equal(g, w)
+
+
+def test_a_packing_from_shapes_is_the_packing_from_arrays_and_refuses_another_tree():
+    # The rollout builds its packing from the stored outputs' shapes, before the scan, then packs each step.
+    from discount_jax.train import DtypePacking
+
+    tree = {"obs": jnp.ones((3, 5)), "t": jnp.zeros((3,), jnp.int32), "extra": jnp.zeros((3, 2, 4))}
+    from_shapes = DtypePacking.of(jax.eval_shape(lambda: tree))
+    assert from_shapes == DtypePacking.of(tree)
+    assert [p.shape for p in from_shapes.pack(tree)] == [(3, 8 + 5), (3, 1)]  # leaves in key order: extra, obs
+    with pytest.raises(ValueError, match="not the packing's"):
+        from_shapes.pack({**tree, "t": jnp.zeros((3, 2), jnp.int32)})
