@@ -16,6 +16,7 @@ from typing import Sequence
 
 from discount_jax import config as cfg
 from discount_jax import envs, experiment as exp_mod, interrupts, linesearch
+from discount_jax.checkpoints import CheckpointError
 
 DEBUG_ENV = "DISCOUNT_JAX_DEBUG"  # set to 1 for the traceback of an error the command reports in one line
 
@@ -395,9 +396,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _expected(error: Exception) -> bool:
     """Failures a user causes or meets (bad input, the file system, a damaged checkpoint): one line, no traceback."""
-    if isinstance(error, (ValueError, OSError)):
-        return True
-    return type(error).__name__ == "CheckpointError"
+    return isinstance(error, (ValueError, OSError, CheckpointError))
 
 
 def error_line(error: Exception) -> str:

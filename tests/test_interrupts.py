@@ -100,3 +100,22 @@ def test_a_directory_holding_only_a_write_cut_short_counts_as_empty(tmp_path):
     (out / "results.csv").write_text("task\n")
     with pytest.raises(FileExistsError, match="already holds results; pass --force"):
         results.prepare_out_dir(out)
+
+
+def test_an_unreadable_checkpoint_is_one_line_and_a_bug_keeps_its_traceback(monkeypatch, capsys):
+    from discount_jax.checkpoints import CheckpointError
+
+    def refuse(args):
+        raise CheckpointError("stage probe-search: its checkpoint after chunk 3 (DIR/3) cannot be read (truncated)")
+
+    monkeypatch.setitem(cli.COMMANDS, "plot", (cli.COMMANDS["plot"][0], refuse))
+    code, err = run_cli(["plot", "anywhere"], capsys)
+    assert code == 2 and err.strip() == ("discount-jax plot: error: stage probe-search: its checkpoint after chunk 3 "
+                                         "(DIR/3) cannot be read (truncated)")  # fmt: skip
+
+    def bug(args):
+        raise KeyError("a bug")
+
+    monkeypatch.setitem(cli.COMMANDS, "plot", (cli.COMMANDS["plot"][0], bug))
+    with pytest.raises(KeyError):
+        cli.main(["plot", "anywhere"])
