@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from typing import Any, Sequence
 
@@ -11,13 +10,13 @@ import numpy as np
 import pandas as pd
 
 from discount_jax import config as cfg
-from discount_jax import interrupts
+from discount_jax import envs, interrupts
 from discount_jax.checks import is_int
 from discount_jax.train import chunk_length, make_trainer
 
 PROGRESS_CHUNK = 25  # iterations per compiled chunk when `run` shows its progress
 
-STATIC_FIELDS = tuple(f.name for f in dataclasses.fields(cfg.StaticConfig))
+STATIC_FIELDS = cfg.STATIC_FIELDS + envs.ENV_FIELDS  # the env's options flat, as `make_env` takes them
 HPARAM_KWARGS = (
     "gamma_actor", "gamma_critic", "gamma", "horizon", "fhtd_param", "n_extra", "lr_actor",
     "critic_lr_ratio", "flip_t0", "gae_lambda", "kl_threshold", "clip_epsilon", "actor_weighting", "td_ex_branch",
@@ -57,7 +56,7 @@ def metrics_frame(metrics: dict[str, Any], seeds: Sequence[int], extra: dict[str
 
 
 def split_kwargs(kwargs: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Separates static options from hyper-parameters; unknown names are an error."""
+    """Separates static options (the env's among them) from hyper-parameters; unknown names are an error."""
     static, hp = {}, {}
     for key, value in kwargs.items():
         if key in STATIC_FIELDS:
@@ -82,9 +81,10 @@ def resolve_run(
         static_kw.setdefault("n_max", int(hp.n_extra))
     static_kw.setdefault("flip", hp_kw.get("flip_t0") is not None)
     seed_list = resolve_seeds(seeds)
-    if static_kw.get("mjx_impl") == "warp":
+    env = envs.EnvConfig(**{k: static_kw.pop(k) for k in envs.ENV_FIELDS if k in static_kw})
+    if env.mjx_impl == "warp":
         static_kw.setdefault("warp_runs", len(seed_list))  # one program steps every seed's envs at once
-    static = cfg.StaticConfig(task=task, total_steps=total_steps, **static_kw)
+    static = cfg.StaticConfig(task=task, total_steps=total_steps, env=env, **static_kw)
     cfg.check_hparams(hp, static)
     return static, hp, seed_list
 
@@ -101,7 +101,7 @@ def run(
     """Trains one configuration for each seed in one compiled program; one row per (seed, iteration).
 
     `options` are static options (`rollout_length`, `num_envs`, `h_max`, ... of
-    `StaticConfig`) or hyper-parameters (`gamma_critic`, `horizon`, ... of
+    `StaticConfig`, and the env's: `start_pool`, `mjx_impl`, ... of `envs.EnvConfig`) or hyper-parameters (`gamma_critic`, `horizon`, ... of
     `hparams`).  `h_max`/`n_max`/`flip` default to what the configuration needs.
     The iterations run in compiled chunks of up to `PROGRESS_CHUNK` (one
     program, the same for every chunk), so that `progress` can show a bar and
@@ -115,7 +115,7 @@ def run(
     wall = time.perf_counter() - start
     row = cfg.hparams_table(hp)[0]
     frame = metrics_frame(metrics, seed_list, {"task": task, **row})
-    frame.attrs.update(static=dataclasses.asdict(static), wall_time_s=wall)
+    frame.attrs.update(static=static.values(), wall_time_s=wall)
     return frame
 
 

@@ -38,17 +38,21 @@ PAPER_BRANCH, REFERENCE_BRANCH = range(len(TD_EX_BRANCHES))
 
 @dataclasses.dataclass(frozen=True)
 class StaticConfig:
-    """Shapes and loop lengths of one compiled program (hashable).
+    """Shapes and loop lengths of one compiled program (hashable), and the env it steps (`env`).
 
     `h_max` is the number of FHTD heads (0: the program has no FHTD run) and
     `n_max` the number of branch successors per step (0: no PPO-TD-Ex run).
     `flip` says whether the program's runs use the reward flip; the per-run
     `t0` itself is a hyper-parameter.
+
+    On MuJoCo Warp the env must be sized for the worlds one step of the program runs at once, which
+    follow from the program's shapes: `warp_runs` (the runs it vmaps over) x `num_envs` x TD-Ex's
+    successors.  So `env.warp_worlds` stays None here and `env_config` fills it in; a config that set it
+    could disagree with the shapes (and a `dataclasses.replace` of `warp_runs` would not update it).
     """
 
     task: str = "halfcheetah"
     total_steps: int = 2_000_896  # 977 x 2048, the first whole number of paper iterations >= 2e6
-    backend: str = "mjx"
     rollout_length: int = 2048
     num_envs: int = 1
     epochs: int = 10
@@ -57,23 +61,19 @@ class StaticConfig:
     h_max: int = 0
     n_max: int = 0
     flip: bool = False
-    time_limit: int = envs.DEFAULT_TIME_LIMIT
     episode_window: int = 100
     metric_window: int = 10
-    task_kwargs: tuple[tuple[str, Any], ...] = ()
-    mjx_solver: tuple[int, int] | None = None  # opt-in physics change, see envs.make_env
-    mjx_linesearch_chunk: int | None = None  # same physics; None: the default chunk, 0: MJX's loop (envs.make_env)
-    mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env, mjx_warp.py)
     warp_runs: int = 1  # on warp: the runs the program vmaps over (sizes its shared contact buffer)
-    start_pool: int | None = None  # each env's next P starts held (same values); None: 8 on MuJoCo (envs.make_env)
-    clip_actions: bool = True  # [choice] actions clipped to the task's action range before its step (envs)
+    env: envs.EnvConfig = envs.EnvConfig()
 
     def __post_init__(self) -> None:
-        if self.task not in envs.TASKS:
-            raise ValueError(f"unknown task {self.task!r}; allowed: {', '.join(envs.TASKS)}")
-        if self.backend not in envs.BACKENDS:
-            raise ValueError(f"unknown backend {self.backend!r}; allowed: {', '.join(envs.BACKENDS)}")
-        for name in ("rollout_length", "num_envs", "epochs", "num_minibatches", "time_limit", "metric_window"):
+        if not isinstance(self.env, envs.EnvConfig):
+            raise ValueError(f"env must be an envs.EnvConfig, got {self.env!r}")
+        self.env.check_task(self.task)
+        if self.env.warp_worlds is not None:
+            raise ValueError(f"env.warp_worlds={self.env.warp_worlds!r}: a StaticConfig sizes warp itself, from "
+                             "warp_runs x num_envs x n_max; leave it None and set warp_runs")  # fmt: skip
+        for name in ("rollout_length", "num_envs", "epochs", "num_minibatches", "metric_window"):
             check_int(name, getattr(self, name), minimum=1)
         check_int("h_max", self.h_max, minimum=0)
         check_int("n_max", self.n_max, minimum=0)
@@ -89,17 +89,7 @@ class StaticConfig:
                 f"total_steps = {self.total_steps} must be a multiple of the steps per iteration "
                 f"(rollout_length * num_envs = {self.batch_size})"
             )
-        if self.mjx_solver is not None:
-            envs.check_mjx_solver(self.task, self.backend, self.mjx_solver)
-            if not isinstance(self.mjx_solver, tuple):  # the config is a cache key: keep it hashable
-                object.__setattr__(self, "mjx_solver", tuple(self.mjx_solver))
-        if self.mjx_linesearch_chunk is not None:
-            envs.check_mjx_linesearch_chunk(self.task, self.backend, self.mjx_linesearch_chunk)
         check_int("warp_runs", self.warp_runs, minimum=1)
-        if self.start_pool is not None:
-            envs.check_start_pool(self.start_pool)
-        envs.check_clip_actions(self.clip_actions)
-        envs.check_mjx_impl(self.task, self.backend, self.mjx_impl, self.warp_worlds, self.mjx_linesearch_chunk)
         if not self.hidden_sizes or any(not is_int(h, 1) for h in self.hidden_sizes):
             raise ValueError(f"hidden_sizes must be a non-empty tuple of positive integers, got {self.hidden_sizes!r}")
 
@@ -116,20 +106,28 @@ class StaticConfig:
     def num_iterations(self) -> int:
         return self.total_steps // self.batch_size
 
-    def make_env(self) -> envs.Env:
-        return envs.make_env(
-            self.task, backend=self.backend, time_limit=self.time_limit, mjx_solver=self.mjx_solver,
-            mjx_linesearch_chunk=self.mjx_linesearch_chunk, mjx_impl=self.mjx_impl,
-            warp_worlds=self.warp_worlds, start_pool=self.start_pool, clip_actions=self.clip_actions,
-            **dict(self.task_kwargs),
-        )  # fmt: skip
-
     @property
     def warp_worlds(self) -> int | None:
         """On warp, the worlds one step of the program runs at once: runs x envs x TD-Ex successors."""
-        if self.mjx_impl != "warp":
+        if self.env.mjx_impl != "warp":
             return None
         return self.warp_runs * self.num_envs * max(1, self.n_max)
+
+    @property
+    def env_config(self) -> envs.EnvConfig:
+        """The env config the program builds its env from: `env`, sized for `warp_worlds` on warp."""
+        return self.env if self.warp_worlds is None else self.env.replace(warp_worlds=self.warp_worlds)
+
+    def make_env(self) -> envs.Env:
+        return envs.make_env(self.task, self.env_config)
+
+    def values(self) -> dict[str, Any]:
+        """The fields by name, the env's flat among them (sized: `warp_worlds` as the program runs it)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "env"}
+        return {**fields, **self.env_config.values()}
+
+
+STATIC_FIELDS = tuple(f.name for f in dataclasses.fields(StaticConfig) if f.name != "env")
 
 
 @struct.dataclass

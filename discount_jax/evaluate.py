@@ -47,7 +47,7 @@ def eval_static(static: cfg.StaticConfig, num_envs: int) -> cfg.StaticConfig:
     start pool: an evaluation never resets (the pool holds the starts of later episodes).
     """
     return dataclasses.replace(static, num_envs=num_envs, rollout_length=1, total_steps=num_envs,
-                               num_minibatches=1, n_max=0, start_pool=0)  # fmt: skip
+                               num_minibatches=1, n_max=0, env=static.env.replace(start_pool=0))  # fmt: skip
 
 
 def make_evaluator(

@@ -70,19 +70,18 @@ class Scale:
     num_envs: int = 1
     chunk_iterations: int = 10
     checkpoint_every: int = 1  # chunks
-    mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
-    mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
-    mjx_impl: str = "jax"  # "warp": MuJoCo Warp, opt-in (envs.make_env); one device only in a sweep
-    start_pool: int | None = None  # each env's next P starts drawn ahead, same values; None: 8 on MuJoCo (envs)
-    clip_actions: bool = True  # [choice] actions clipped to the action range (envs.make_env); False opts out
+    env: envs.EnvConfig = envs.EnvConfig()  # the paper's env unless an option says otherwise (envs.EnvConfig)
 
     def static_options(self) -> dict[str, Any]:
         return dict(
             total_steps=self.total_steps, rollout_length=self.rollout_length, num_minibatches=self.num_minibatches,
-            epochs=self.epochs, num_envs=self.num_envs, mjx_solver=self.mjx_solver,
-            mjx_linesearch_chunk=self.mjx_linesearch_chunk, mjx_impl=self.mjx_impl, start_pool=self.start_pool,
-            clip_actions=self.clip_actions,
+            epochs=self.epochs, num_envs=self.num_envs, env=self.env,
         )  # fmt: skip
+
+    def values(self) -> dict[str, Any]:
+        """The fields by name, the env's flat among them (what a sweep's identity records)."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "env"}
+        return {**fields, **self.env.values()}
 
 
 SCALES = {
@@ -110,32 +109,24 @@ NOT_PAPER_PROTOCOL = {"tiny": "2,048 steps, a 2-pair search, 2 seeds: a smoke te
                       "fast": "16 envs per run (the paper runs one)"}
 
 
-def with_options(scale: Scale, *, envs_per_run: int = 1, mjx_solver: tuple[int, int] | None = None,
-                 mjx_linesearch_chunk: int | None = None, mjx_impl: str | None = None,
-                 start_pool: int | None = None, clip_actions: bool | None = None) -> Scale:  # fmt: skip
-    """`scale` with the opt-in protocol and physics changes (both off by default: the paper's setup),
-    the line-search chunk (same values; None keeps the scale's), MJX's implementation (None keeps it) and
-    the start pool (same values, a different env state: a sweep does not resume across it; None keeps it)
-    and the action clip (None keeps the scale's; False is the unclipped opt-out, other runs).
+def with_options(scale: Scale, *, envs_per_run: int = 1, **env_options: Any) -> Scale:
+    """`scale` with E envs per run and the env options given (`envs.EnvConfig` fields; None keeps the scale's).
 
-    `envs_per_run = E` runs E envs per run for `rollout_length / E` steps each: the same transitions per
-    iteration, 1/E of the sequential env steps of a program.
+    The env's defaults are the paper's setup; the opt-in protocol and physics changes (`mjx_solver`,
+    `clip_actions=False`) make other runs, and the start pool the same values in a different env state (a
+    sweep does not resume across it).  `envs_per_run = E` runs E envs per run for `rollout_length / E`
+    steps each: the same transitions per iteration, 1/E of the sequential env steps of a program.
     """
     check_int("envs_per_run", envs_per_run, minimum=1)
-    if start_pool is not None:
-        envs.check_start_pool(start_pool)
-    if clip_actions is not None:
-        envs.check_clip_actions(clip_actions)
+    unknown = sorted(set(env_options) - set(envs.ENV_FIELDS))
+    if unknown:
+        raise ValueError(f"unknown env option {unknown[0]!r}; allowed: {', '.join(envs.ENV_FIELDS)}")
+    env = scale.env.replace(**{k: v for k, v in env_options.items() if v is not None})
     if scale.rollout_length % envs_per_run:
         raise ValueError(f"envs_per_run = {envs_per_run} must divide the rollout length {scale.rollout_length}")
     return dataclasses.replace(
-        scale, num_envs=scale.num_envs * envs_per_run, rollout_length=scale.rollout_length // envs_per_run,
-        mjx_solver=tuple(mjx_solver) if mjx_solver is not None else scale.mjx_solver,  # hashable
-        mjx_linesearch_chunk=mjx_linesearch_chunk if mjx_linesearch_chunk is not None else scale.mjx_linesearch_chunk,
-        mjx_impl=mjx_impl if mjx_impl is not None else scale.mjx_impl,
-        start_pool=start_pool if start_pool is not None else scale.start_pool,
-        clip_actions=clip_actions if clip_actions is not None else scale.clip_actions,
-    )  # fmt: skip
+        scale, num_envs=scale.num_envs * envs_per_run, rollout_length=scale.rollout_length // envs_per_run, env=env
+    )
 
 
 FINAL_SEED_OFFSET = 1000  # final-stage seeds are disjoint from the search's

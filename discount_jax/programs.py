@@ -98,7 +98,7 @@ def program_static(static: cfg.StaticConfig, runs: int, devices: int) -> cfg.Sta
     Warp's contact buffer is one array that every world of the program shares, so its runs cannot be
     sharded over devices (each device would need a buffer of its own): warp sweeps run on one device.
     """
-    if static.mjx_impl != "warp":
+    if static.env.mjx_impl != "warp":
         return static
     check_warp_devices(devices)
     return dataclasses.replace(static, warp_runs=runs)

@@ -25,6 +25,10 @@ from discount_jax import envs, experiment as exp_mod, results
 from discount_jax.checkpoints import check_checkpoints
 
 FORMAT = 1  # of the identity in sweep.json: a scale option added, or a new meaning of one, is a new format
+# The env's fields that the identity records only where they differ from their default: format 1 predates
+# them as options of a sweep (every sweep then ran at these defaults), so a sweep at the defaults has the
+# identity it had then, and one that sets them differs from every sweep of before.
+RECORDED_WHEN_SET = ("backend", "time_limit", "warp_worlds", "task_kwargs")
 SAME_VALUES = {"mjx_linesearch_chunk"}  # scale options a resumed sweep may change: same values (linesearch.py)
 # Unversioned markers: scale options whose default changed after they were added, and what their absence
 # means (`start_pool` was 0 before it had a default of None, a pool of 8 on the MuJoCo tasks; actions were
@@ -35,10 +39,12 @@ ABSENT_MEANS = {"start_pool": 0, "clip_actions": False}
 def identity(experiments: Sequence[exp_mod.Experiment], scale_name: str, scale: exp_mod.Scale) -> dict:
     """What `sweep.json` records of a sweep: a resume must match it (`differences`)."""
     names = ",".join(e.name for e in experiments)
-    values = dataclasses.asdict(scale)
+    values = scale.values()
+    defaults = envs.EnvConfig().values()
+    values = {k: v for k, v in values.items() if k not in RECORDED_WHEN_SET or v != defaults[k]}
     # The start pool as it resolves for the sweep's tasks, so that the default and `--start-pool 8` are one sweep.
     tasks = {t for e in experiments for t in e.tasks_at(scale_name)}
-    pools = {envs.resolve_start_pool(t, scale.start_pool) for t in tasks}
+    pools = {envs.resolve_start_pool(t, scale.env.start_pool) for t in tasks}
     if len(pools) == 1:
         values["start_pool"] = pools.pop()
     # How start states are drawn changes every value: a sweep begun otherwise cannot resume (its checkpoints differ too).
@@ -107,6 +113,7 @@ def _from_unversioned(previous: dict, now: dict) -> dict:
     `--tasks` existed; before, they were not compared, and still are not.
     """
     defaults = {f.name: f.default for f in dataclasses.fields(exp_mod.Scale) if f.default is not dataclasses.MISSING}
+    defaults.update(envs.EnvConfig().values())
     defaults.update(ABSENT_MEANS)
     old = dict(previous.get("scale_values", {}))
     for key in now.get("scale_values", {}):

@@ -1,0 +1,53 @@
+"""`make_env(task, config)`: the wrapped environment of a task, built from one `EnvConfig`.
+
+The env's parts are chosen here, once: the raw task (the probe, a Brax task, or a Brax task on MuJoCo
+Warp, whose worlds share state) and the reset scheme (masked resets or a start pool), so that the env's
+`step` never branches on either.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from discount_jax.envs import mjx_warp, resets
+from discount_jax.envs.config import ENV_FIELDS, EnvConfig
+from discount_jax.envs.core import Env, resolve_flip_t0
+from discount_jax.envs.tasks import BraxTask, ProbeTask, Task, brax_env
+
+
+def make_env(task: str, config: EnvConfig | None = None, *, flip_t0: int | None = None, **options: Any) -> Env:
+    """The wrapped environment for `task` (SPEC §1), configured by `config` (default: `EnvConfig()`).
+
+    `task` is one of the six MuJoCo tasks (Brax's environments, any Brax backend by name) or `"probe"` (a
+    pure-JAX chain, see `ProbeTask`).  `flip_t0` is the default flip step (None: no flip; `flip_step(gamma)`
+    gives the paper's); `reset` can override it with a traced per-run value.  `options` are `EnvConfig`
+    fields, which replace the config's (`make_env("ant", start_pool=0)`), or else the task's own keywords,
+    added to its `task_kwargs` (`make_env("probe", length=4)`).
+    """
+    config = with_options(config or EnvConfig(), options)
+    t0 = resolve_flip_t0(flip_t0)
+    built = config.resolved(task)
+    if built.mjx_impl == "warp" and built.warp_worlds is None:
+        raise ValueError("mjx_impl='warp' needs warp_worlds, the worlds stepped at once (an integer >= 1), got None")
+    return Env(task_name=task, task=raw_task(task, built), backend=built.backend, time_limit=built.time_limit,
+               default_flip_t0=t0, starts=resets.scheme(built.start_pool), clip_actions=built.clip_actions)  # fmt: skip
+
+
+def with_options(config: EnvConfig, options: dict[str, Any]) -> EnvConfig:
+    """`config` with `options`: an `EnvConfig` field replaces the config's, any other name joins `task_kwargs`."""
+    fields = {k: v for k, v in options.items() if k in ENV_FIELDS}
+    task_kwargs = {k: v for k, v in options.items() if k not in ENV_FIELDS}
+    if task_kwargs:
+        fields["task_kwargs"] = (*fields.get("task_kwargs", config.task_kwargs), *task_kwargs.items())
+    return config.replace(**fields) if fields else config
+
+
+def raw_task(task: str, config: EnvConfig) -> Task:
+    """The raw task of a resolved config (`EnvConfig.resolved`)."""
+    kwargs = dict(config.task_kwargs)
+    if task == "probe":
+        return ProbeTask(**kwargs)
+    env = brax_env(task, config.backend, config.mjx_solver, **kwargs)
+    if config.mjx_impl == "warp":
+        return mjx_warp.WarpTask(task, env, config.warp_worlds)
+    return BraxTask(task, env, linesearch_chunk=config.mjx_linesearch_chunk or 0)

@@ -1,0 +1,179 @@
+"""The raw tasks behind one `Task` protocol: Brax's MuJoCo tasks (any Brax backend) and the probe chain.
+
+A task is pure `reset` / `step` / `observe` over its own state and the range of actions it accepts.
+`Task` also holds what a task whose worlds share state needs (MuJoCo Warp's contact buffer,
+`mjx_warp.WarpTask`), with identity defaults: `per_world` and `with_shared` split a tree into the part
+a per-env operation may touch and back, `within_worlds` refuses a batch larger than the task was
+built for.  `Env` calls them unconditionally, so it never asks which kind of task it holds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from discount_jax.envs import linesearch
+
+MUJOCO_TASKS = ("halfcheetah", "walker2d", "hopper", "ant", "humanoid", "humanoidstandup")
+PROBE_TASKS = ("probe",)
+TASKS = MUJOCO_TASKS + PROBE_TASKS
+BACKENDS = ("mjx", "generalized", "positional", "spring")
+# Brax's tasks that map an action in [-1, 1] linearly onto each actuator's control range (`step` rescales);
+# the others pass the action to MuJoCo as its control.
+RESCALED_TASKS = ("humanoid", "humanoidstandup")
+
+
+class Task:
+    """What a raw task provides: pure reset/step over its own state, and the range of actions it accepts.
+
+    Subclasses set `observation_size`, `action_size`, `action_low` and `action_high` ([action_size]: the
+    range of `brax_action_range`) and define `reset`, `step` and `observe`.  The three world methods are
+    identities here: the worlds of a batch share nothing.
+    """
+
+    observation_size: int
+    action_size: int
+    action_low: np.ndarray
+    action_high: np.ndarray
+
+    def reset(self, key: jax.Array) -> Any:
+        raise NotImplementedError
+
+    def step(self, sim: Any, action: jax.Array) -> tuple[Any, jax.Array, jax.Array, jax.Array]:
+        """Returns `(sim', obs', reward, natural_terminal)`."""
+        raise NotImplementedError
+
+    def observe(self, sim: Any) -> jax.Array:
+        raise NotImplementedError
+
+    def per_world(self, tree: Any) -> Any:
+        """`tree` without the fields all worlds of a batch share: what a per-env operation may touch."""
+        return tree
+
+    def with_shared(self, tree: Any, shared_from: Any) -> Any:
+        """`per_world`'s inverse, the shared fields taken from `shared_from`."""
+        return tree
+
+    def within_worlds(self, done: jax.Array, what: str) -> jax.Array:
+        """`done`, after refusing (while tracing) a batch of more worlds than the task was built for."""
+        return done
+
+
+def brax_action_range(name: str, sys: Any, action_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The actions a Brax task accepts, `(low, high)` per dimension: what its controls' range corresponds to.
+
+    The tasks that rescale (`RESCALED_TASKS`) take [-1, 1]; the others take the actuators' control range
+    (MuJoCo's `ctrlrange`, [-1, 1] for halfcheetah, hopper, walker2d and ant).  Beyond it MuJoCo clamps the
+    control, so an action outside changes the task's control cost but not its motion.
+    """
+    if name in RESCALED_TASKS:
+        return np.full((action_size,), -1.0, np.float32), np.full((action_size,), 1.0, np.float32)
+    ctrl_range = np.asarray(sys.actuator_ctrlrange, np.float32).reshape(action_size, 2)
+    return ctrl_range[:, 0].copy(), ctrl_range[:, 1].copy()
+
+
+def brax_env(name: str, backend: str, mjx_solver: tuple[int, int] | None = None, **kwargs: Any) -> Any:
+    """Brax's environment `name` on `backend`, with MuJoCo's solver caps `mjx_solver` if given.
+
+    The caps are opt-in and change the physics (BENCHMARKS.md gives their fidelity): MuJoCo's solver and
+    line-search iteration caps, as Brax already sets them for ant and humanoid (1, 4).
+    """
+    from brax import envs as brax_envs
+
+    env = brax_envs.get_environment(name, backend=backend, **kwargs)
+    if mjx_solver is not None:
+        iterations, ls_iterations = mjx_solver
+        env.sys = env.sys.tree_replace({"opt.iterations": iterations, "opt.ls_iterations": ls_iterations})
+    return env
+
+
+class BraxTask(Task):
+    """A Brax environment seen as a `Task` (any Brax backend).
+
+    MJX and Brax rely on implicit rank promotion internally, so their calls run
+    with it allowed even where the caller (our tests) raises on it.  On mjx,
+    `linesearch_chunk` runs MJX's line search in chunks (`linesearch.py`; 0: MJX's own loop).
+    """
+
+    def __init__(self, name: str, env: Any, linesearch_chunk: int = 0):
+        self.name = name
+        self.linesearch_chunk = linesearch_chunk
+        self.brax_env = env
+        # Brax's `observation_size` runs a reset eagerly; the shape alone is enough.
+        shape = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape
+        self.observation_size = int(shape[-1])
+        self.action_size = int(self.brax_env.action_size)
+        self.action_low, self.action_high = brax_action_range(name, self.brax_env.sys, self.action_size)
+
+    def _linesearch(self):
+        # Same values, fewer idle iterations under vmap (linesearch.py); takes effect while tracing.
+        return linesearch.chunked_linesearch(self.linesearch_chunk)
+
+    def reset(self, key: jax.Array) -> Any:
+        with jax.numpy_rank_promotion("allow"), self._linesearch():
+            return self.brax_env.reset(key)
+
+    def step(self, sim: Any, action: jax.Array):
+        with jax.numpy_rank_promotion("allow"), self._linesearch():
+            nxt = self.brax_env.step(sim, action)
+        # Brax reports done for natural terminations only (we apply no Brax wrappers).
+        return nxt, nxt.obs, nxt.reward, nxt.done
+
+    def observe(self, sim: Any) -> jax.Array:
+        return sim.obs
+
+
+@struct.dataclass
+class ProbeState:
+    position: jax.Array  # int32 steps taken along the chain
+    context: jax.Array  # [1] drawn U(-1, 1) at reset, constant in an episode
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeTask(Task):
+    """A tiny pure-JAX chain with closed-form values, for fast learning tests.
+
+    The agent walks `length` steps along a chain whatever it does; the episode
+    ends naturally after step `length` (never, if `length` is 0).  Each episode
+    draws a context `c ~ U(-1, 1)`; the observation is `[position / length, c]`
+    and the reward is
+
+        r = 1 - action_weight * mean((clip(a, -1, 1) - c / 2)**2),
+
+    so with `action_weight = 0` every reward is 1 and the H-step value of the
+    state at position `p` is `v^H = min(H, length - p)`; with `action_weight > 0`
+    a policy that reads the context does better (the best mean is `c / 2`).
+    """
+
+    length: int = 16
+    action_weight: float = 1.0
+    action_size: int = 1
+    observation_size: int = 2
+
+    @property
+    def action_low(self) -> np.ndarray:
+        return np.full((self.action_size,), -1.0, np.float32)
+
+    @property
+    def action_high(self) -> np.ndarray:
+        return np.full((self.action_size,), 1.0, np.float32)
+
+    def reset(self, key: jax.Array) -> ProbeState:
+        context = jax.random.uniform(key, (1,), minval=-1.0, maxval=1.0)
+        return ProbeState(position=jnp.zeros((), jnp.int32), context=context)
+
+    def observe(self, sim: ProbeState) -> jax.Array:
+        scale = float(max(self.length, 1))
+        return jnp.concatenate([(sim.position / scale)[None], sim.context]).astype(jnp.float32)
+
+    def step(self, sim: ProbeState, action: jax.Array):
+        error = jnp.clip(action, -1.0, 1.0) - 0.5 * sim.context
+        reward = 1.0 - self.action_weight * jnp.mean(jnp.square(error))
+        nxt = sim.replace(position=sim.position + 1)
+        natural = nxt.position >= self.length if self.length > 0 else jnp.zeros((), bool)
+        return nxt, self.observe(nxt), reward.astype(jnp.float32), natural.astype(jnp.float32)
