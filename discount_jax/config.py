@@ -36,9 +36,12 @@ TD_EX_BRANCHES = ("paper", "reference")
 PAPER_BRANCH, REFERENCE_BRANCH = range(len(TD_EX_BRANCHES))
 
 
-@dataclasses.dataclass(frozen=True)
-class StaticConfig:
+@dataclasses.dataclass(frozen=True, init=False)
+class StaticConfig(envs.HoldsEnvConfig):
     """Shapes and loop lengths of one compiled program (hashable), and the env it steps (`env`).
+
+    The env's fields may also be given and read flat (`StaticConfig(task="probe", start_pool=0)`,
+    `static.start_pool`; `envs.HoldsEnvConfig`).
 
     `h_max` is the number of FHTD heads (0: the program has no FHTD run) and
     `n_max` the number of branch successors per step (0: no PPO-TD-Ex run).
@@ -67,8 +70,8 @@ class StaticConfig:
     env: envs.EnvConfig = envs.EnvConfig()
 
     def __post_init__(self) -> None:
-        if not isinstance(self.env, envs.EnvConfig):
-            raise ValueError(f"env must be an envs.EnvConfig, got {self.env!r}")
+        if self.task not in envs.TASKS:
+            raise ValueError(f"unknown task {self.task!r}; allowed: {', '.join(envs.TASKS)}")
         self.env.check_task(self.task)
         if self.env.warp_worlds is not None:
             raise ValueError(f"env.warp_worlds={self.env.warp_worlds!r}: a StaticConfig sizes warp itself, from "

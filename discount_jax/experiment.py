@@ -56,9 +56,12 @@ class Config:
         return cfg.hparams(self.algorithm, lr_actor=lr_actor, critic_lr_ratio=critic_lr_ratio, **options)
 
 
-@dataclasses.dataclass(frozen=True)
-class Scale:
-    """How big a sweep is: steps, seeds, the learning-rate search and the trainer's loop sizes."""
+@dataclasses.dataclass(frozen=True, init=False)
+class Scale(envs.HoldsEnvConfig):
+    """How big a sweep is: steps, seeds, the learning-rate search and the trainer's loop sizes, and its env.
+
+    The env's fields may also be given and read flat (`scale.start_pool`; `envs.HoldsEnvConfig`).
+    """
 
     total_steps: int
     seeds: int
