@@ -31,7 +31,7 @@ sweep: $(STAMP)
 	$(CLI) sweep $(EXP) --scale $(SCALE) --out $(OUT) $(SWEEP_ARGS)
 
 bench: $(STAMP)
-	$(CLI) bench --out results/bench
+	$(PY) benchmarks/bench.py --out results/bench
 
 mrp: $(STAMP)
 	$(CLI) mrp --out results/mrp

@@ -68,7 +68,9 @@ import numpy as np
 import pandas as pd
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from discount_jax import bench, envs, results  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # bench.py beside this script
+import bench  # noqa: E402
+from discount_jax import envs, results  # noqa: E402
 from discount_jax import config as cfg  # noqa: E402
 from discount_jax.evaluate import make_evaluator  # noqa: E402
 from discount_jax.train import make_trainer  # noqa: E402

@@ -35,7 +35,9 @@ import numpy as np
 from jax import lax
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from discount_jax import bench, envs, results  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # bench.py beside this script
+import bench  # noqa: E402
+from discount_jax import envs, results  # noqa: E402
 
 
 def program(env: envs.Env, runs: int, steps: int):

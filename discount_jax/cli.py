@@ -1,4 +1,4 @@
-"""The `discount-jax` command: train, sweep, plot, mrp, report, compact, bench.
+"""The `discount-jax` command: train, sweep, plot, mrp, report, compact.
 
 Every subcommand's parser and its handler are here; the library never imports this module.  A handler imports
 what it runs when it runs, so that `discount-jax --help` loads only what the parsers need.
@@ -59,7 +59,7 @@ def _add_train(sub) -> None:
 
 
 def add_mjx_solver(parser: argparse.ArgumentParser) -> None:
-    """The opt-in `--mjx-solver IT,LS` option (train, sweep and bench)."""
+    """The opt-in `--mjx-solver IT,LS` option (train, sweep and benchmarks/bench.py)."""
 
     def solver(text: str) -> tuple[int, int]:
         try:
@@ -73,21 +73,21 @@ def add_mjx_solver(parser: argparse.ArgumentParser) -> None:
 
 
 def add_mjx_linesearch_chunk(parser: argparse.ArgumentParser) -> None:
-    """`--mjx-linesearch-chunk K` (train, sweep and bench): same physics, fewer idle steps; None: the default."""
+    """`--mjx-linesearch-chunk K` (train, sweep and benchmarks/bench.py): same physics, fewer idle steps; None: the default."""
     parser.add_argument("--mjx-linesearch-chunk", type=int, default=None, metavar="K",
                         help="MJX's line search in unrolled chunks of K that stop once the whole batch is done "
                              f"(same values; default {linesearch.DEFAULT_CHUNK}; 0: MJX's own loop)")  # fmt: skip
 
 
 def add_mjx_impl(parser: argparse.ArgumentParser) -> None:
-    """`--mjx-impl jax|warp` (train and bench): MuJoCo Warp is opt-in and needs warp-lang."""
+    """`--mjx-impl jax|warp` (train, sweep and benchmarks/bench.py): MuJoCo Warp is opt-in and needs warp-lang."""
     parser.add_argument("--mjx-impl", choices=envs.MJX_IMPLS, default="jax",
                         help="MJX's implementation of the MuJoCo tasks: jax (the default) or warp "
                              "(MuJoCo Warp, opt-in, needs warp-lang; the same physics for the 4/50-solver tasks)")  # fmt: skip
 
 
 def add_start_pool(parser: argparse.ArgumentParser) -> None:
-    """`--start-pool P` (train, sweep and bench): each env's next P episode starts drawn ahead; same values."""
+    """`--start-pool P` (train, sweep and benchmarks/bench.py): each env's next P episode starts drawn ahead; same values."""
     parser.add_argument("--start-pool", type=int, default=None, metavar="P",
                         help="each env draws its next P episode starts ahead, every env's at once when one runs "
                              f"out (the same values; default {envs.DEFAULT_START_POOL} on the MuJoCo tasks, none on "
@@ -95,7 +95,7 @@ def add_start_pool(parser: argparse.ArgumentParser) -> None:
 
 
 def add_clip_actions(parser: argparse.ArgumentParser) -> None:
-    """`--no-clip-actions` (train, sweep and bench): pass the raw sampled action to the task."""
+    """`--no-clip-actions` (train, sweep and benchmarks/bench.py): pass the raw sampled action to the task."""
     parser.add_argument("--no-clip-actions", dest="clip_actions", action="store_false",
                         help="opt out of clipping each action to the task's action range before its step (the "
                              "reference's choice, the default); the task then charges control cost on the raw sample")  # fmt: skip
@@ -326,40 +326,8 @@ def _count(values) -> str:
     return f"{low}" if low == high else f"{low}-{high}"
 
 
-def _add_bench(sub) -> None:
-    p = sub.add_parser("bench", help="measure our trainer against raw MJX stepping and Brax's PPO")
-    p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--preset", default="auto", help="a preset of discount_jax.bench (cpu, gpu), or auto (the "
-                                                    "default): gpu on a GPU, else cpu")  # fmt: skip
-    p.add_argument("--tasks", default=None, help="comma-separated tasks (default: the preset's)")
-    p.add_argument("--runs", default=None, help="comma-separated run counts R (default: the preset's)")
-    p.add_argument("--steps", type=int, default=None, help="scan length T of the stepping programs")
-    p.add_argument("--no-brax", action="store_true")
-    p.add_argument("--brax-tasks", default=None,
-                   help="comma-separated MuJoCo tasks of (f), ours against Brax's PPO (default: halfcheetah)")  # fmt: skip
-    p.add_argument("--no-full-program", action="store_true", help="skip (d, e): the full program's compile")
-    p.add_argument("--transition", action="store_true",
-                   help="also time (a''), our env step without its auto-reset (Env.transition)")  # fmt: skip
-    p.add_argument("--backend", default="mjx")
-    p.add_argument("--deadline", type=float, default=1e9, help="stop timing after this many seconds")
-    p.add_argument("--force", action="store_true")
-    p.add_argument("--dump-hlo", action="store_true", help="write the stepping programs' optimised HLO to OUT/hlo")
-    add_mjx_solver(p)
-    add_mjx_linesearch_chunk(p)
-    add_mjx_impl(p)
-    add_start_pool(p)
-    add_clip_actions(p)
-
-
-def _bench(args: argparse.Namespace) -> int:
-    from discount_jax import bench
-
-    return bench.run_from_args(args)
-
-
 COMMANDS = {"train": (_add_train, _train), "sweep": (_add_sweep, _sweep), "plot": (_add_plot, _plot),
-            "mrp": (_add_mrp, _mrp), "report": (_add_report, _report), "compact": (_add_compact, _compact),
-            "bench": (_add_bench, _bench)}  # fmt: skip
+            "mrp": (_add_mrp, _mrp), "report": (_add_report, _report), "compact": (_add_compact, _compact)}  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,4 +1,4 @@
-"""Issue 6: the benchmark's measurements at a tiny size on the probe task, and its paper projection by hand."""
+"""benchmarks/bench.py: its measurements at a tiny size on the probe task, and its paper projection by hand."""
 
 import dataclasses
 import gzip
@@ -10,7 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from discount_jax import bench, cli, envs, experiment as E
+import bench
+import pool_ab
+
+from discount_jax import envs, experiment as E
 
 TINY = bench.Preset(tasks=("probe",), runs=(1, 3), steps=4, reps=1, brax=None, learn=(64, 4, 2))
 
@@ -103,24 +106,24 @@ def test_interpolation_and_stage_sizes():
 
 
 def test_bench_command_refuses_bad_input_and_writes_its_report(tmp_path, monkeypatch):
-    assert cli.main(["bench", "--out", str(tmp_path / "x"), "--tasks", "nope"]) == 2
-    assert cli.main(["bench", "--out", str(tmp_path / "x"), "--runs", "0"]) == 2
+    assert bench.main(["--out", str(tmp_path / "x"), "--tasks", "nope"]) == 2
+    assert bench.main(["--out", str(tmp_path / "x"), "--runs", "0"]) == 2
     monkeypatch.setitem(bench.PRESETS, "cpu", TINY)
     # The solver cap is MuJoCo's: refused for the probe before anything compiles.
-    assert cli.main(["bench", "--out", str(tmp_path / "x"), "--preset", "cpu", "--mjx-solver", "4,4"]) == 2
-    assert cli.main(["bench", "--out", str(tmp_path / "x"), "--preset", "cpu", "--mjx-linesearch-chunk", "8"]) == 2
-    assert cli.main(["bench", "--out", str(tmp_path / "x"), "--preset", "cpu", "--mjx-impl", "warp"]) == 2
-    assert cli.main(["bench", "--out", str(tmp_path / "x"), "--brax-tasks", "probe"]) == 2  # Brax has no probe
+    assert bench.main(["--out", str(tmp_path / "x"), "--preset", "cpu", "--mjx-solver", "4,4"]) == 2
+    assert bench.main(["--out", str(tmp_path / "x"), "--preset", "cpu", "--mjx-linesearch-chunk", "8"]) == 2
+    assert bench.main(["--out", str(tmp_path / "x"), "--preset", "cpu", "--mjx-impl", "warp"]) == 2
+    assert bench.main(["--out", str(tmp_path / "x"), "--brax-tasks", "probe"]) == 2  # Brax has no probe
     assert not (tmp_path / "x").exists()
     out = tmp_path / "bench"
-    assert cli.main(["bench", "--out", str(out), "--preset", "cpu", "--runs", "2", "--steps", "2", "--dump-hlo"]) == 0
+    assert bench.main(["--out", str(out), "--preset", "cpu", "--runs", "2", "--steps", "2", "--dump-hlo"]) == 0
     written = json.loads((out / "bench.json").read_text())
     assert [r["runs"] for r in written["rows"]] == [2] and (out / "bench.md").read_text().startswith("Device:")
     dumps = sorted(p.name for p in (out / "hlo").iterdir())
     assert dumps == [f"probe_R2_{name}.hlo.txt.gz" for name in ("env", "raw", "rollout")]
     with gzip.open(out / "hlo" / "probe_R2_env.hlo.txt.gz", "rt") as f:
         assert "HloModule" in f.read()
-    assert cli.main(["bench", "--out", str(out), "--preset", "cpu"]) == 2  # never over old results
+    assert bench.main(["--out", str(out), "--preset", "cpu"]) == 2  # never over old results
 
 
 def test_the_deadline_covers_tracing_and_one_run_count_gives_no_projection(monkeypatch):
@@ -200,21 +203,9 @@ def test_brax_ppo_runs_three_epochs_and_takes_the_warm_ones():
     assert got["shim_device_put_replicated"] == (not had_it) and hasattr(jax, "device_put_replicated") == had_it
 
 
-def _benchmark_script(name: str):
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_pool_ab_counts_the_steps_with_an_end_and_with_a_refill():
     # Probe episodes of 4 steps, all envs in step: ends on steps 4, 8, 12 (3 envs each). A pool of 2 holds
     # episodes 1-2, so the second end (step 8) refills it; the third end takes from the new pool.
-    pool_ab = _benchmark_script("pool_ab")
     counted = pool_ab.count(envs.make_env("probe", length=4, start_pool=2), runs=3, steps=12)
     ends = counted.pop("worst_env_ends")
     assert counted == {"start_pool": 2, "steps": 12, "steps_with_an_end": 3, "steps_with_a_refill": 1,
@@ -232,7 +223,6 @@ def test_pool_ab_counts_the_steps_with_an_end_and_with_a_refill():
 
 def test_pool_ab_count_sees_a_start_that_is_not_the_episodes_own():
     # A pool filled with the starts of the wrong episodes (e + 1): the start check must say so.
-    pool_ab = _benchmark_script("pool_ab")
     env = envs.make_env("probe", length=4, start_pool=2)
     draw = env._draw
     object.__setattr__(env, "_draw", lambda episode, key: draw(episode + 1, key))
@@ -240,7 +230,6 @@ def test_pool_ab_count_sees_a_start_that_is_not_the_episodes_own():
 
 
 def test_pool_ab_changes_a_warp_option_of_the_model_and_refuses_an_unknown_one():
-    pool_ab = _benchmark_script("pool_ab")
     assert pool_ab.parse_warp_option("graph_conditional=0") == ("graph_conditional", 0)
     for bad in ("graph_conditional", "no_such_option=1", "graph_conditional=yes"):
         with pytest.raises(SystemExit, match=f"--warp-option '{bad}': want NAME=INT with NAME one of"):
@@ -252,7 +241,6 @@ def test_pool_ab_changes_a_warp_option_of_the_model_and_refuses_an_unknown_one()
 
 
 def test_pool_ab_versus_jax_names_the_world_that_warp_steps_wrongly():
-    pool_ab = _benchmark_script("pool_ab")
     diff = np.full((3, 5), 1e-5)
     diff[:, 3] = [0.5, 1.0, np.nan]  # world 3 is wrong from the first step on, then blows up
     diff[2, :3] = 2e-5  # the others drift apart from rounding

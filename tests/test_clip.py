@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 import discount_jax as dj
-from discount_jax import bench, cli, networks, resume
+import bench
+
+from discount_jax import cli, networks, resume
 from discount_jax import experiment as exp_mod
 from discount_jax.train import make_trainer
 
@@ -26,9 +28,9 @@ def test_the_clip_is_the_default_in_every_entry_point():
 
 @pytest.mark.parametrize("command", ["train", "sweep", "bench"])
 def test_no_clip_actions_flag_opts_out_and_its_absence_clips(command):
-    parser = cli.build_parser()
-    required = {"train": ["--task", "probe"], "sweep": ["ppo-gamma"], "bench": []}[command]
-    base = [command, *required, "--out", "x"]
+    parser = bench.build_parser() if command == "bench" else cli.build_parser()
+    required = {"train": [command, "--task", "probe"], "sweep": [command, "ppo-gamma"], "bench": []}[command]
+    base = [*required, "--out", "x"]
     assert parser.parse_args(base).clip_actions is True
     assert parser.parse_args([*base, "--no-clip-actions"]).clip_actions is False
 

@@ -104,16 +104,9 @@ def test_bad_sizes_are_refused(option):
 
 
 def _learning_script():
-    import importlib.util
-    import pathlib
-    import sys
+    import learning_vs_brax
 
-    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "learning_vs_brax.py"
-    spec = importlib.util.spec_from_file_location("learning_vs_brax", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+    return learning_vs_brax
 
 
 # Brax's shapes shrunk: 2 envs, unroll 2, 2 x 2 trajectories -> 8 steps per iteration (ours: rollout 4), and 20 steps
@@ -169,7 +162,7 @@ def test_learning_script_runs_brax_ppo_at_the_same_evaluation_steps_and_stops_at
     import json
     import time
 
-    from discount_jax import bench
+    import bench
 
     script = _learning_script()
     shapes = bench.BraxConfig(num_envs=2, unroll_length=2, batch_size=2, num_minibatches=2, updates_per_batch=1)

@@ -1,4 +1,4 @@
-"""`discount-jax bench`: our trainer against the MJX limit and against Brax's PPO, in one process.
+"""The benchmark (`make bench`, or `python benchmarks/bench.py --out DIR`): our trainer against the MJX limit and against Brax's PPO, in one process.
 
 For each task and run count R, side by side on one device:
 
@@ -21,16 +21,18 @@ For each task and run count R, side by side on one device:
 
 Every timing: compiled ahead (`lower().compile()`), one warm-up call, then the
 median of `reps` calls each ended by `block_until_ready`.  A projection of the
-whole paper's GPU-hours from the measured rates closes the report.  The command's parser is in cli.py,
-which calls `run_from_args`.
+whole paper's GPU-hours from the measured rates closes the report.  `main` is the command line: the env
+options are the CLI's own flags (`cli.add_*`), read back as `train` and `sweep` read them.
 """
 
 from __future__ import annotations
 
+import argparse
 import concurrent.futures as futures
 import dataclasses
 import datetime
 import gzip
+import sys
 import threading
 import time
 from pathlib import Path
@@ -43,10 +45,12 @@ import numpy as np
 from jax import lax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from discount_jax import config as cfg
-from discount_jax import envs, experiment as exp_mod, linesearch, merge, resets, results
-from discount_jax.plan import STAGES, plan_stage, static_for
-from discount_jax.train import make_trainer
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout, for `python benchmarks/bench.py`
+from discount_jax import cli  # noqa: E402
+from discount_jax import config as cfg  # noqa: E402
+from discount_jax import envs, experiment as exp_mod, linesearch, merge, resets, results  # noqa: E402
+from discount_jax.plan import STAGES, plan_stage, static_for  # noqa: E402
+from discount_jax.train import make_trainer  # noqa: E402
 
 PAPER_ROLLOUT, PAPER_MINIBATCHES, PAPER_EPOCHS = 2048, 32, 10
 
@@ -706,7 +710,7 @@ def render_markdown(report: dict[str, Any]) -> str:
 
 
 def preset_from_args(args) -> Preset:
-    """The preset `discount-jax bench`'s arguments (cli.py parses them) name, with their changes."""
+    """The preset the command line's arguments (`build_parser`) name, with their changes."""
     name = args.preset if args.preset != "auto" else ("gpu" if jax.default_backend() == "gpu" else "cpu")
     if name not in PRESETS:
         raise ValueError(f"--preset: unknown preset {name!r}; allowed: auto, {', '.join(PRESETS)}")
@@ -752,7 +756,7 @@ def preset_from_args(args) -> Preset:
 
 
 def run_from_args(args) -> int:
-    """`discount-jax bench` on its parsed arguments: the report in `args.out` (bench.json, bench.md)."""
+    """The benchmark on its parsed arguments: the report in `args.out` (bench.json, bench.md)."""
     preset = preset_from_args(args)
     if args.backend not in envs.BACKENDS:
         raise ValueError(f"unknown backend {args.backend!r}; allowed: {', '.join(envs.BACKENDS)}")
@@ -771,3 +775,44 @@ def run_from_args(args) -> int:
     write(report)
     print(render_markdown(report))
     return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The benchmark's options; the env options are the ones `train` and `sweep` take."""
+    p = argparse.ArgumentParser(prog="benchmarks/bench.py", description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--preset", default="auto", help=f"a preset ({', '.join(PRESETS)}), or auto (the default): gpu "
+                                                    "on a GPU, else cpu")  # fmt: skip
+    p.add_argument("--tasks", default=None, help="comma-separated tasks (default: the preset's)")
+    p.add_argument("--runs", default=None, help="comma-separated run counts R (default: the preset's)")
+    p.add_argument("--steps", type=int, default=None, help="scan length T of the stepping programs")
+    p.add_argument("--no-brax", action="store_true")
+    p.add_argument("--brax-tasks", default=None,
+                   help="comma-separated MuJoCo tasks of (f), ours against Brax's PPO (default: halfcheetah)")  # fmt: skip
+    p.add_argument("--no-full-program", action="store_true", help="skip (d, e): the full program's compile")
+    p.add_argument("--transition", action="store_true",
+                   help="also time (a''), our env step without its auto-reset (Env.transition)")  # fmt: skip
+    p.add_argument("--backend", default="mjx")
+    p.add_argument("--deadline", type=float, default=1e9, help="stop timing after this many seconds")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--dump-hlo", action="store_true", help="write the stepping programs' optimised HLO to OUT/hlo")
+    cli.add_mjx_solver(p)
+    cli.add_mjx_linesearch_chunk(p)
+    cli.add_mjx_impl(p)
+    cli.add_start_pool(p)
+    cli.add_clip_actions(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs the benchmark; bad input and file-system errors end in one line (`bench: error: ...`), exit 2."""
+    args = build_parser().parse_args(argv)
+    try:
+        return run_from_args(args)
+    except (ValueError, OSError) as error:
+        print(f"bench: error: {cli.error_line(error)}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
