@@ -740,18 +740,9 @@ def preset_from_args(args) -> Preset:
         changes["full_program"] = False
     if args.transition:
         changes["transition"] = True
-    solver, chunk = getattr(args, "mjx_solver", None), getattr(args, "mjx_linesearch_chunk", None)
-    impl = getattr(args, "mjx_impl", "jax")
-    envs.check_mjx_options(changes.get("tasks", preset.tasks), args.backend, solver, chunk, impl)
-    changes["mjx_impl"] = impl
-    if getattr(args, "start_pool", None) is not None:
-        envs.check_start_pool(args.start_pool)
-        changes["start_pool"] = args.start_pool
-    changes["clip_actions"] = getattr(args, "clip_actions", True)
-    if solver is not None:
-        changes["mjx_solver"] = tuple(solver)
-    if chunk is not None:
-        changes["mjx_linesearch_chunk"] = chunk
+    env = cli.env_config_from_args(args, tasks=changes.get("tasks", preset.tasks))
+    changes.update({name: getattr(env, name) for name in ("mjx_solver", "mjx_linesearch_chunk", "mjx_impl",
+                                                          "start_pool", "clip_actions")})  # fmt: skip
     return dataclasses.replace(preset, **changes)
 
 
@@ -792,15 +783,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-full-program", action="store_true", help="skip (d, e): the full program's compile")
     p.add_argument("--transition", action="store_true",
                    help="also time (a''), our env step without its auto-reset (Env.transition)")  # fmt: skip
-    p.add_argument("--backend", default="mjx")
     p.add_argument("--deadline", type=float, default=1e9, help="stop timing after this many seconds")
     p.add_argument("--force", action="store_true")
     p.add_argument("--dump-hlo", action="store_true", help="write the stepping programs' optimised HLO to OUT/hlo")
-    cli.add_mjx_solver(p)
-    cli.add_mjx_linesearch_chunk(p)
-    cli.add_mjx_impl(p)
-    cli.add_start_pool(p)
-    cli.add_clip_actions(p)
+    cli.add_env_flags(p, backend=True)
     return p
 
 

@@ -15,7 +15,8 @@ from pathlib import Path
 from typing import Sequence
 
 from discount_jax import config as cfg
-from discount_jax import envs, experiment as exp_mod, interrupts, linesearch
+from discount_jax import envs, experiment as exp_mod, interrupts
+from discount_jax.envs import linesearch
 from discount_jax.checkpoints import CheckpointError
 
 DEBUG_ENV = "DISCOUNT_JAX_DEBUG"  # set to 1 for the traceback of an error the command reports in one line
@@ -31,12 +32,7 @@ def _add_train(sub) -> None:
     p.add_argument("--num-envs", type=int, default=1)
     p.add_argument("--num-minibatches", type=int, default=32)
     p.add_argument("--epochs", type=int, default=10)
-    p.add_argument("--backend", default="mjx")
-    add_mjx_solver(p)
-    add_mjx_linesearch_chunk(p)
-    add_mjx_impl(p)
-    add_start_pool(p)
-    add_clip_actions(p)
+    add_env_flags(p, backend=True)
     p.add_argument("--gamma-actor", type=float, default=1.0)
     p.add_argument("--gamma-critic", type=float, default=None, help="default 0.99 (1 for ppo_fhtd)")
     p.add_argument("--gamma", type=float, default=None, help="objective discount (default: gamma-critic)")
@@ -58,8 +54,14 @@ def _add_train(sub) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def add_mjx_solver(parser: argparse.ArgumentParser) -> None:
-    """The opt-in `--mjx-solver IT,LS` option (train, sweep and benchmarks/bench.py)."""
+def add_env_flags(parser: argparse.ArgumentParser, *, backend: bool = False) -> None:
+    """Every env flag (train, sweep and benchmarks/bench.py), `--backend` too where the command takes one.
+
+    Each flag's `dest` is the `envs.EnvConfig` field it sets and its default None, or the field's own
+    default where the flag only switches it (`--mjx-impl`, `--no-clip-actions`), so that
+    `env_config_from_args` reads every flag back by name.  A new env setting is a field of `EnvConfig`
+    and a flag here; nothing else changes.
+    """
 
     def solver(text: str) -> tuple[int, int]:
         try:
@@ -68,37 +70,38 @@ def add_mjx_solver(parser: argparse.ArgumentParser) -> None:
             raise argparse.ArgumentTypeError(f"expected IT,LS (two integers), got {text!r}") from None
         return iterations, ls_iterations
 
+    if backend:
+        parser.add_argument("--backend", default="mjx")
     parser.add_argument("--mjx-solver", type=solver, default=None, metavar="IT,LS",
                         help="opt-in: cap MuJoCo's solver and line-search iterations (changes the physics)")  # fmt: skip
-
-
-def add_mjx_linesearch_chunk(parser: argparse.ArgumentParser) -> None:
-    """`--mjx-linesearch-chunk K` (train, sweep and benchmarks/bench.py): same physics, fewer idle steps; None: the default."""
     parser.add_argument("--mjx-linesearch-chunk", type=int, default=None, metavar="K",
                         help="MJX's line search in unrolled chunks of K that stop once the whole batch is done "
                              f"(same values; default {linesearch.DEFAULT_CHUNK}; 0: MJX's own loop)")  # fmt: skip
-
-
-def add_mjx_impl(parser: argparse.ArgumentParser) -> None:
-    """`--mjx-impl jax|warp` (train, sweep and benchmarks/bench.py): MuJoCo Warp is opt-in and needs warp-lang."""
     parser.add_argument("--mjx-impl", choices=envs.MJX_IMPLS, default="jax",
                         help="MJX's implementation of the MuJoCo tasks: jax (the default) or warp "
                              "(MuJoCo Warp, opt-in, needs warp-lang; the same physics for the 4/50-solver tasks)")  # fmt: skip
-
-
-def add_start_pool(parser: argparse.ArgumentParser) -> None:
-    """`--start-pool P` (train, sweep and benchmarks/bench.py): each env's next P episode starts drawn ahead; same values."""
     parser.add_argument("--start-pool", type=int, default=None, metavar="P",
                         help="each env draws its next P episode starts ahead, every env's at once when one runs "
                              f"out (the same values; default {envs.DEFAULT_START_POOL} on the MuJoCo tasks, none on "
                              "the probe; 0: a packed reset on every step where an episode ended)")  # fmt: skip
-
-
-def add_clip_actions(parser: argparse.ArgumentParser) -> None:
-    """`--no-clip-actions` (train, sweep and benchmarks/bench.py): pass the raw sampled action to the task."""
     parser.add_argument("--no-clip-actions", dest="clip_actions", action="store_false",
                         help="opt out of clipping each action to the task's action range before its step (the "
                              "reference's choice, the default); the task then charges control cost on the raw sample")  # fmt: skip
+
+
+def env_config_from_args(args: argparse.Namespace, base: envs.EnvConfig | None = None, *,
+                         tasks: Sequence[str] = ()) -> envs.EnvConfig:  # fmt: skip
+    """The env the flags of `add_env_flags` describe: `base` (default `EnvConfig()`) with every flag given.
+
+    A flag left at None keeps `base`'s value.  The config is validated as it is made, and checked for each
+    of `tasks` (MJX options on the probe are refused), so that bad input is a ValueError before anything
+    compiles.
+    """
+    given = {name: value for name, value in vars(args).items() if name in envs.ENV_FIELDS and value is not None}
+    env = (base or envs.EnvConfig()).replace(**given)
+    for task in tasks:
+        env.check_task(task)
+    return env
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -113,21 +116,13 @@ def _train(args: argparse.Namespace) -> int:
         flip_t0 = envs.flip_step(gamma)
     options = dict(
         rollout_length=args.rollout_length, num_envs=args.num_envs, num_minibatches=args.num_minibatches,
-        epochs=args.epochs, backend=args.backend, gamma_actor=args.gamma_actor, gamma_critic=gamma_critic,
+        epochs=args.epochs, gamma_actor=args.gamma_actor, gamma_critic=gamma_critic,
         gamma=gamma, horizon=args.horizon, fhtd_param=args.fhtd_param, n_extra=args.n_extra,
         lr_actor=args.lr_actor, critic_lr_ratio=args.critic_lr_ratio, flip_t0=flip_t0,
         td_ex_branch=args.td_ex_branch, actor_weighting=args.actor_weighting,
     )  # fmt: skip
-    if args.mjx_solver is not None:
-        options["mjx_solver"] = args.mjx_solver
-    if args.mjx_linesearch_chunk is not None:
-        options["mjx_linesearch_chunk"] = args.mjx_linesearch_chunk
-    if args.mjx_impl != "jax":
-        options["mjx_impl"] = args.mjx_impl
-    if args.start_pool is not None:
-        options["start_pool"] = args.start_pool
-    options["clip_actions"] = args.clip_actions
-    run = dict(algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options)
+    env = env_config_from_args(args)
+    run = dict(algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options, **env.values())
     api.resolve_run(args.task, **run)  # bad input is refused before --out is made
     made = not args.out.exists()
     out = results.prepare_out_dir(args.out, force=args.force)
@@ -250,11 +245,7 @@ def _add_sweep(sub) -> None:
     p.add_argument("--envs-per-run", type=int, default=1, metavar="E",
                    help="opt-in protocol: E envs per run, rollout length / E each (the same transitions per "
                         "iteration, 1/E of the sequential steps); the paper's is 1")  # fmt: skip
-    add_mjx_solver(p)
-    add_mjx_linesearch_chunk(p)
-    add_mjx_impl(p)
-    add_start_pool(p)
-    add_clip_actions(p)
+    add_env_flags(p)
 
 
 def experiments_named(spec: str) -> list[exp_mod.Experiment]:
@@ -288,13 +279,11 @@ def _sweep(args: argparse.Namespace) -> int:
     experiments = experiments_named(args.experiment)
     if args.tasks:
         experiments = on_tasks(experiments, tuple(t.strip() for t in args.tasks.split(",") if t.strip()), args.scale)
-    scale = exp_mod.with_options(exp_mod.get_scale(args.scale), envs_per_run=args.envs_per_run,
-                                 mjx_solver=args.mjx_solver, mjx_linesearch_chunk=args.mjx_linesearch_chunk,
-                                 mjx_impl=args.mjx_impl, start_pool=args.start_pool,
-                                 clip_actions=args.clip_actions)  # fmt: skip
+    base = exp_mod.get_scale(args.scale)
     tasks = list(dict.fromkeys(t for e in experiments for t in e.tasks_at(args.scale)))
-    envs.check_mjx_options(tasks, "mjx", args.mjx_solver, args.mjx_linesearch_chunk, args.mjx_impl)
-    if args.mjx_impl == "warp":
+    env = env_config_from_args(args, base.env, tasks=tasks)
+    scale = exp_mod.with_options(base, envs_per_run=args.envs_per_run, env=env)
+    if env.mjx_impl == "warp":
         programs.check_warp_devices(len(jax.devices()))
     tables = sweep.run_sweeps(experiments, args.scale, args.out, scale=scale, resume=args.resume, force=args.force,
                               progress=not args.no_progress, plot=not args.no_plot)  # fmt: skip

@@ -112,8 +112,10 @@ NOT_PAPER_PROTOCOL = {"tiny": "2,048 steps, a 2-pair search, 2 seeds: a smoke te
                       "fast": "16 envs per run (the paper runs one)"}
 
 
-def with_options(scale: Scale, *, envs_per_run: int = 1, **env_options: Any) -> Scale:
-    """`scale` with E envs per run and the env options given (`envs.EnvConfig` fields; None keeps the scale's).
+def with_options(scale: Scale, *, envs_per_run: int = 1, env: envs.EnvConfig | None = None,
+                 **env_options: Any) -> Scale:  # fmt: skip
+    """`scale` with E envs per run, its env replaced by `env` if given, then the env options given
+    (`envs.EnvConfig` fields; None keeps the env's).
 
     The env's defaults are the paper's setup; the opt-in protocol and physics changes (`mjx_solver`,
     `clip_actions=False`) make other runs, and the start pool the same values in a different env state (a
@@ -124,7 +126,9 @@ def with_options(scale: Scale, *, envs_per_run: int = 1, **env_options: Any) -> 
     unknown = sorted(set(env_options) - set(envs.ENV_FIELDS))
     if unknown:
         raise ValueError(f"unknown env option {unknown[0]!r}; allowed: {', '.join(envs.ENV_FIELDS)}")
-    env = scale.env.replace(**{k: v for k, v in env_options.items() if v is not None})
+    if env is not None and not isinstance(env, envs.EnvConfig):
+        raise ValueError(f"env must be an envs.EnvConfig, got {env!r}")
+    env = (env or scale.env).replace(**{k: v for k, v in env_options.items() if v is not None})
     if scale.rollout_length % envs_per_run:
         raise ValueError(f"envs_per_run = {envs_per_run} must divide the rollout length {scale.rollout_length}")
     return dataclasses.replace(

@@ -23,10 +23,3 @@ from discount_jax.envs.tasks import (
     brax_action_range,
 )  # fmt: skip
 
-
-def check_mjx_options(tasks, backend: str, mjx_solver=None, mjx_linesearch_chunk=None, mjx_impl: str = "jax") -> None:
-    """The MJX options, checked for every task a command will run, before anything compiles."""
-    config = EnvConfig(backend=backend, mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk,
-                       mjx_impl=mjx_impl)  # fmt: skip
-    for task in tasks:
-        config.check_task(task)
