@@ -25,10 +25,11 @@ from discount_jax import envs, experiment as exp_mod, results
 from discount_jax.checkpoints import check_checkpoints
 
 FORMAT = 1  # of the identity in sweep.json: a scale option added, or a new meaning of one, is a new format
-# The env's fields that the identity records only where they differ from their default: format 1 predates
-# them as options of a sweep (every sweep then ran at these defaults), so a sweep at the defaults has the
-# identity it had then, and one that sets them differs from every sweep of before.
-RECORDED_WHEN_SET = ("backend", "time_limit", "warp_worlds", "task_kwargs")
+# The env's fields that format 1 records always: the sweep's env options it was defined with.  Every other
+# env field is recorded only where it differs from its default: format 1 predates it as an option of a
+# sweep (every sweep then ran at its default), so a sweep at the defaults keeps the identity it had, one
+# that sets it differs from every sweep of before, and a new env setting needs no change here.
+ALWAYS_RECORDED = ("clip_actions", "mjx_solver", "mjx_linesearch_chunk", "mjx_impl", "start_pool")
 SAME_VALUES = {"mjx_linesearch_chunk"}  # scale options a resumed sweep may change: same values (linesearch.py)
 # Unversioned markers: scale options whose default changed after they were added, and what their absence
 # means (`start_pool` was 0 before it had a default of None, a pool of 8 on the MuJoCo tasks; actions were
@@ -41,7 +42,7 @@ def identity(experiments: Sequence[exp_mod.Experiment], scale_name: str, scale: 
     names = ",".join(e.name for e in experiments)
     values = scale.values()
     defaults = envs.EnvConfig().values()
-    values = {k: v for k, v in values.items() if k not in RECORDED_WHEN_SET or v != defaults[k]}
+    values = {k: v for k, v in values.items() if k not in defaults or k in ALWAYS_RECORDED or v != defaults[k]}
     # The start pool as it resolves for the sweep's tasks, so that the default and `--start-pool 8` are one sweep.
     tasks = {t for e in experiments for t in e.tasks_at(scale_name)}
     pools = {envs.resolve_start_pool(t, scale.env.start_pool) for t in tasks}
