@@ -21,8 +21,9 @@ For each task and run count R, side by side on one device:
 
 Every timing: compiled ahead (`lower().compile()`), one warm-up call, then the
 median of `reps` calls each ended by `block_until_ready`.  A projection of the
-whole paper's GPU-hours from the measured rates closes the report.  `main` is the command line: the env
-options are the CLI's own flags (`cli.add_*`), read back as `train` and `sweep` read them.
+whole paper's GPU-hours from the measured rates closes the report.  A preset's env is one `EnvConfig`
+(its backend also that of Brax's own trainer (f)).  `main` is the command line: the env options are the
+CLI's own flags (`cli.add_env_flags`), read back as `train` and `sweep` read them (`cli.env_config_from_args`).
 """
 
 from __future__ import annotations
@@ -48,7 +49,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the checkout, for `python benchmarks/bench.py`
 from discount_jax import cli  # noqa: E402
 from discount_jax import config as cfg  # noqa: E402
-from discount_jax import envs, experiment as exp_mod, linesearch, merge, resets, results  # noqa: E402
+from discount_jax import envs, experiment as exp_mod, merge, results  # noqa: E402
+from discount_jax.envs import linesearch  # noqa: E402
 from discount_jax.plan import STAGES, plan_stage, static_for  # noqa: E402
 from discount_jax.train import make_trainer  # noqa: E402
 
@@ -79,6 +81,8 @@ class BraxConfig:
 
 @dataclasses.dataclass(frozen=True)
 class Preset:
+    """What one benchmark measures: tasks, run counts, program sizes, which optional parts, and our env."""
+
     tasks: tuple[str, ...]
     runs: tuple[int, ...]
     steps: int  # T: scan length of the stepping and rollout programs
@@ -89,12 +93,14 @@ class Preset:
     compile_workers: int = 1
     brax_tasks: tuple[str, ...] = ("halfcheetah",)  # (f) costs two compiles of big programs per task
     full_program: bool = True  # (d, e): compile the full one-iteration program
-    mjx_solver: tuple[int, int] | None = None  # opt-in physics change (envs.make_env); None: Brax's
-    mjx_linesearch_chunk: int | None = None  # same physics (envs.make_env); None: the default chunk, 0: MJX's loop
     transition: bool = False  # (a''): also time `Env.transition`, our env step without its auto-reset
-    mjx_impl: str = "jax"  # "warp": MuJoCo Warp in our programs and the raw limit (envs.make_env), opt-in
-    start_pool: int | None = None  # our env draws each env's next P starts ahead; None: the default (envs.make_env)
-    clip_actions: bool = True  # our env clips actions to the task's action range (envs.make_env); False opts out
+    env: envs.EnvConfig = envs.EnvConfig()  # our programs' env and the raw limit's task (the paper's by default)
+
+    def values(self) -> dict[str, Any]:
+        """The fields by name, the env's flat among them (what the report records)."""
+        fields = dataclasses.asdict(self)
+        del fields["env"]
+        return {**fields, **self.env.values()}
 
 
 PRESETS = {
@@ -146,9 +152,9 @@ def _keys(runs: int, seed: int = 0) -> jax.Array:
 # ------------------------------------------------------------------ the programs
 
 
-def runs_chunked_linesearch(task: Any) -> bool:
+def runs_chunked_linesearch(task: envs.Task) -> bool:
     """Whether `task`'s line search runs in chunks (else it is MJX's own loop: chunks off, or a cap <= chunk)."""
-    chunk = getattr(task, "linesearch_chunk", 0)
+    chunk = task.linesearch_chunk
     return bool(chunk) and linesearch.runs_in_chunks(int(task.brax_env.sys.opt.ls_iterations), chunk)
 
 
@@ -159,21 +165,17 @@ class TaskPrograms:
     sliced per R (each made program compiles a reset; doing it per R tripled the set-up).
     """
 
-    def __init__(self, task: str, backend: str, steps: int, learn: tuple[int, int, int], max_runs: int,
-                 mjx_solver: tuple[int, int] | None = None, mjx_linesearch_chunk: int | None = None,
-                 mjx_impl: str = "jax", start_pool: int | None = None, clip_actions: bool = True):  # fmt: skip
+    def __init__(self, task: str, env: envs.EnvConfig, steps: int, learn: tuple[int, int, int], max_runs: int):
         rollout_length, minibatches, epochs = learn
         self.steps = steps
         self.trace_s: dict[int, float] = {}  # R -> seconds to trace and lower the full iteration program
-        options = dict(mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, mjx_impl=mjx_impl,
-                       start_pool=start_pool, clip_actions=clip_actions)  # fmt: skip
         # On warp every program is sized for the largest R (its shared contact buffer; smaller R use part of it).
-        warp = dict(warp_runs=max_runs) if mjx_impl == "warp" else {}
-        short = cfg.StaticConfig(task=task, backend=backend, total_steps=steps, rollout_length=steps,
-                                 num_minibatches=1, epochs=1, **options, **warp)  # fmt: skip
+        warp = dict(warp_runs=max_runs) if env.mjx_impl == "warp" else {}
+        short = cfg.StaticConfig(task=task, env=env, total_steps=steps, rollout_length=steps, num_minibatches=1,
+                                 epochs=1, **warp)  # fmt: skip
         self.env = short.make_env()  # one env per run: the stepping programs' env is the trainer's
-        paper = cfg.StaticConfig(task=task, backend=backend, total_steps=rollout_length, **options, **warp,
-                                 rollout_length=rollout_length, num_minibatches=minibatches, epochs=epochs)  # fmt: skip
+        paper = cfg.StaticConfig(task=task, env=env, total_steps=rollout_length, rollout_length=rollout_length,
+                                 num_minibatches=minibatches, epochs=epochs, **warp)  # fmt: skip
         self.short_trainer, self.trainer = make_trainer(short), make_trainer(paper)
         keys, self.hp = _keys(max_runs), _hp_batch(max_runs)
         self.train_state = jax.jit(jax.vmap(self.trainer.init))(self.hp, keys)
@@ -219,9 +221,9 @@ class TaskPrograms:
         if transition:
             programs["transition"] = (jax.jit(stepping(env.transition)).lower(env_state, actions), (env_state, actions))
         if env.start_pool:  # one refill of every env's pool, forced: what a refill costs when it comes
-            refill = resets.refill_pools(env._draw, env.start_pool)
-            refill_all = jax.vmap(lambda s: refill(jnp.float32(1.0), s.key, s.episode, s.pool, s.pool_first))
-            programs["refill"] = (jax.jit(refill_all).lower(env_state), (env_state,))
+            refill = lambda s: env.starts.refill(env.draw, jnp.float32(1.0), s.key, s.episode, s.pool,  # noqa: E731
+                                                 s.pool_first)  # fmt: skip
+            programs["refill"] = (jax.jit(jax.vmap(refill)).lower(env_state), (env_state,))
         if runs_chunked_linesearch(env.task):
             programs["mjx_loop"] = (jax.jit(mjx_loop).lower(sim, actions), (sim, actions))
         if full:
@@ -244,16 +246,11 @@ def _synthetic_batch(shapes):
     return batch.replace(mask=jnp.ones_like(batch.mask), extra_mask=jnp.ones_like(batch.extra_mask))
 
 
-def ours_at_brax_config(task: str, brax: BraxConfig, backend: str, reps: int,
-                        mjx_solver: tuple[int, int] | None = None,
-                        mjx_linesearch_chunk: int | None = None, mjx_impl: str = "jax",
-                        start_pool: int | None = None, clip_actions: bool = True) -> dict[str, Any]:  # fmt: skip
+def ours_at_brax_config(task: str, brax: BraxConfig, env: envs.EnvConfig, reps: int) -> dict[str, Any]:
     """Our trainer at Brax's configuration: `num_envs` envs, GAE, the same transitions and minibatches."""
     static = cfg.StaticConfig(
-        task=task, backend=backend, mjx_solver=mjx_solver, mjx_linesearch_chunk=mjx_linesearch_chunk, mjx_impl=mjx_impl,
-        start_pool=start_pool, clip_actions=clip_actions,
-        num_envs=brax.num_envs, rollout_length=brax.rollout_length, total_steps=brax.steps_per_iteration,
-        num_minibatches=brax.num_minibatches, epochs=brax.updates_per_batch,
+        task=task, env=env, num_envs=brax.num_envs, rollout_length=brax.rollout_length,
+        total_steps=brax.steps_per_iteration, num_minibatches=brax.num_minibatches, epochs=brax.updates_per_batch,
     )  # fmt: skip
     trainer = make_trainer(static)
     hp = cfg.hparams("ppo", gamma_critic=brax.discounting, gae_lambda=brax.gae_lambda)
@@ -320,8 +317,8 @@ def brax_ppo(task: str, brax: BraxConfig, backend: str) -> dict[str, Any]:
 # ------------------------------------------------------------------ the benchmark
 
 
-def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, log=print,
-              on_update: Callable[[dict], None] | None = None, hlo_dir: Path | None = None) -> dict[str, Any]:  # fmt: skip
+def run_bench(preset: Preset, *, deadline_s: float = 1e9, log=print, on_update: Callable[[dict], None] | None = None,
+              hlo_dir: Path | None = None) -> dict[str, Any]:  # fmt: skip
     """Measures everything in `preset`; returns the report (also passed to `on_update` as it grows).
 
     `hlo_dir`: write each stepping program's optimised HLO there (gzip), to count its kernels offline.
@@ -329,7 +326,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
     start = time.perf_counter()
     report: dict[str, Any] = {
         "date": datetime.date.today().isoformat(), "device": results.device_description(),
-        "versions": results.package_versions(), "preset": dataclasses.asdict(preset), "backend": backend,
+        "versions": results.package_versions(), "preset": preset.values(), "backend": preset.env.backend,
         "rows": [], "compile": [], "brax": [],
     }  # fmt: skip
     left = lambda: deadline_s - (time.perf_counter() - start)  # noqa: E731
@@ -354,9 +351,7 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
                 if left() < 0:  # tracing and compiling count against the deadline too
                     log(f"deadline: {task} and the tasks after it not traced")
                     break
-                builder = TaskPrograms(task, backend, preset.steps, preset.learn, max(preset.runs), preset.mjx_solver,
-                                       preset.mjx_linesearch_chunk, preset.mjx_impl, preset.start_pool,
-                                       preset.clip_actions)  # fmt: skip
+                builder = TaskPrograms(task, preset.env, preset.steps, preset.learn, max(preset.runs))
                 builders[task] = builder
                 for runs in preset.runs:
                     progs = builder.programs(runs, (task, runs) in full_at, preset.transition)
@@ -430,13 +425,11 @@ def run_bench(preset: Preset, *, backend: str = "mjx", deadline_s: float = 1e9, 
             report["brax"].append({"task": task, "skipped": "deadline"})
             continue
         entry = {"task": task, **dataclasses.asdict(preset.brax)}
-        entry["ours"] = ours_at_brax_config(task, preset.brax, backend, preset.reps, preset.mjx_solver,
-                                            preset.mjx_linesearch_chunk, preset.mjx_impl, preset.start_pool,
-                                            preset.clip_actions)  # fmt: skip
+        entry["ours"] = ours_at_brax_config(task, preset.brax, preset.env, preset.reps)
         log(f"{task} ours at Brax's configuration: {entry['ours']['steps_per_s']:.0f} steps/s")
         update()
         try:
-            entry["brax"] = brax_ppo(task, preset.brax, backend)
+            entry["brax"] = brax_ppo(task, preset.brax, preset.env.backend)
             entry["ours_over_brax"] = entry["ours"]["steps_per_s"] / entry["brax"]["steps_per_s"]
         except Exception as error:  # noqa: BLE001 - report Brax's failure, keep our numbers
             entry["brax"] = {"error": f"{type(error).__name__}: {error}"}
@@ -740,17 +733,13 @@ def preset_from_args(args) -> Preset:
         changes["full_program"] = False
     if args.transition:
         changes["transition"] = True
-    env = cli.env_config_from_args(args, tasks=changes.get("tasks", preset.tasks))
-    changes.update({name: getattr(env, name) for name in ("mjx_solver", "mjx_linesearch_chunk", "mjx_impl",
-                                                          "start_pool", "clip_actions")})  # fmt: skip
+    changes["env"] = cli.env_config_from_args(args, preset.env, tasks=changes.get("tasks", preset.tasks))
     return dataclasses.replace(preset, **changes)
 
 
 def run_from_args(args) -> int:
     """The benchmark on its parsed arguments: the report in `args.out` (bench.json, bench.md)."""
     preset = preset_from_args(args)
-    if args.backend not in envs.BACKENDS:
-        raise ValueError(f"unknown backend {args.backend!r}; allowed: {', '.join(envs.BACKENDS)}")
     out = results.prepare_out_dir(args.out, force=args.force)
 
     def write(report: dict) -> None:
@@ -761,8 +750,8 @@ def run_from_args(args) -> int:
     if args.dump_hlo:
         hlo_dir = out / "hlo"
         hlo_dir.mkdir(exist_ok=True)
-    report = run_bench(preset, backend=args.backend, deadline_s=args.deadline, log=lambda m: print(m, flush=True),
-                       on_update=write, hlo_dir=hlo_dir)  # fmt: skip
+    report = run_bench(preset, deadline_s=args.deadline, log=lambda m: print(m, flush=True), on_update=write,
+                       hlo_dir=hlo_dir)  # fmt: skip
     write(report)
     print(render_markdown(report))
     return 0

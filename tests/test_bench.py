@@ -49,7 +49,7 @@ def test_every_phase_is_measured_for_every_run_count(report):
 
 def test_a_start_pool_adds_the_timed_refill():
     log = []
-    pooled = bench.run_bench(dataclasses.replace(TINY, runs=(2,), full_program=False, start_pool=2), log=log.append)
+    pooled = bench.run_bench(dataclasses.replace(TINY, runs=(2,), full_program=False, env=envs.EnvConfig(start_pool=2)), log=log.append)
     (row,) = pooled["rows"]
     assert row["refill_ms"] > 0 and row["env_pool_refilled"] is False  # 16-step episodes: none ends in T = 4
     assert row["start_pool"] == 2
@@ -153,7 +153,7 @@ def test_mjx_own_loop_program_only_where_the_line_search_runs_in_chunks():
     )
     assert bench.runs_chunked_linesearch(task(8, 50)) and bench.runs_chunked_linesearch(task(8, 9))
     assert not bench.runs_chunked_linesearch(task(8, 4)) and not bench.runs_chunked_linesearch(task(8, 8))
-    assert not bench.runs_chunked_linesearch(task(0, 50)) and not bench.runs_chunked_linesearch(object())
+    assert not bench.runs_chunked_linesearch(task(0, 50)) and not bench.runs_chunked_linesearch(envs.ProbeTask())
 
 
 def test_mjx_tasks_get_the_mjx_own_loop_program_beside_the_raw_step():
@@ -161,7 +161,7 @@ def test_mjx_tasks_get_the_mjx_own_loop_program_beside_the_raw_step():
     # beyond the set-up. Halfcheetah's cap of 50 line-search steps is 6 chunks of 8 (a loop bound of 48) and
     # a rest of 2 in the raw step; (a0) keeps MJX's own 50-step scan, so it has no such bound.
     # Without a start pool (its refill program is tested on the probe): the reset is not what this is about.
-    programs = bench.TaskPrograms("halfcheetah", "mjx", 1, (4, 1, 1), 1, start_pool=0).programs(1, False)
+    programs = bench.TaskPrograms("halfcheetah", envs.EnvConfig(start_pool=0), 1, (4, 1, 1), 1).programs(1, False)
     assert sorted(programs) == ["env", "learn", "mjx_loop", "raw", "rollout"]
     raw, mjx_loop = (programs[name][0].as_text() for name in ("raw", "mjx_loop"))
     assert "dense<48>" in raw and "dense<48>" not in mjx_loop
@@ -224,8 +224,8 @@ def test_pool_ab_counts_the_steps_with_an_end_and_with_a_refill():
 def test_pool_ab_count_sees_a_start_that_is_not_the_episodes_own():
     # A pool filled with the starts of the wrong episodes (e + 1): the start check must say so.
     env = envs.make_env("probe", length=4, start_pool=2)
-    draw = env._draw
-    object.__setattr__(env, "_draw", lambda episode, key: draw(episode + 1, key))
+    draw = env.draw
+    object.__setattr__(env, "draw", lambda episode, key: draw(episode + 1, key))
     assert pool_ab.count(env, runs=3, steps=12)["start_error"] > 0.01
 
 

@@ -19,7 +19,7 @@ def test_the_clip_is_the_default_in_every_entry_point():
     assert dj.make_env("probe").clip_actions
     assert dj.StaticConfig(task="probe", total_steps=16, rollout_length=16, num_minibatches=1).make_env().clip_actions
     assert all(scale.clip_actions for scale in exp_mod.SCALES.values())
-    assert all(preset.clip_actions for preset in bench.PRESETS.values())
+    assert all(preset.env.clip_actions for preset in bench.PRESETS.values())
     assert not dj.make_env("probe", clip_actions=False).clip_actions
     static = dj.StaticConfig(task="probe", total_steps=16, rollout_length=16, num_minibatches=1, clip_actions=False)
     assert not static.make_env().clip_actions

@@ -169,7 +169,7 @@ class Env:
         episode = jnp.zeros((), jnp.int32)
         sim, obs, t = self.start(key, episode)
         zero = jnp.zeros((), jnp.float32)
-        pool, first = self.starts.initial(self._draw, key, episode)
+        pool, first = self.starts.initial(self.draw, key, episode)
         return EnvState(
             sim=sim, obs=obs, reward=zero, raw_reward=zero, done=zero, t=t, flip_t0=t0, key=key,
             episode=episode, pool=pool, pool_first=first,
@@ -229,13 +229,14 @@ class Env:
         done = self.task.within_worlds(nxt.done, "step")
         episode = state.episode + (done > 0.5).astype(jnp.int32)
         current = (nxt.sim, nxt.obs, nxt.t)
-        fresh, pool, first = self.starts.next_start(self._draw, done, episode, state.key, state.pool,
+        fresh, pool, first = self.starts.next_start(self.draw, done, episode, state.key, state.pool,
                                                     state.pool_first, self.task.per_world(current))  # fmt: skip
         sim, obs, t = self.task.with_shared(fresh, current)
         return nxt.replace(sim=sim, obs=obs, t=t, episode=episode, pool=pool, pool_first=first)
 
-    def _draw(self, episode: jax.Array, key: jax.Array) -> Any:
-        """`start(key, episode)` without warp's shared fields: what a reset or a pool holds per env."""
+    def draw(self, episode: jax.Array, key: jax.Array) -> Any:
+        """`start(key, episode)` without warp's shared fields: what a reset or a pool holds per env (the
+        `draw` that the reset scheme, `starts`, takes)."""
         return self.task.per_world(self.start(key, episode))
 
     def map_per_world(self, fn: Any, tree: Any) -> Any:

@@ -171,8 +171,14 @@ class StartPool:
 
         start = jax.tree.map(take, pool, current)
         need = (episode + 1 - first >= self.size).astype(jnp.float32)
-        pool, first = refill_pools(draw, self.size)(need, key, episode, pool, first)
+        pool, first = self.refill(draw, need, key, episode, pool, first)
         return start, pool, first
+
+    def refill(self, draw: Draw, need: jax.Array, key: jax.Array, episode: jax.Array, pool: Any,
+               first: jax.Array) -> tuple[Any, jax.Array]:  # fmt: skip
+        """`(pool, first)`: every env's pool refilled with its next `size` starts where any env of the batch
+        `need`s it, unchanged otherwise (`refill_pools`)."""
+        return refill_pools(draw, self.size)(need, key, episode, pool, first)
 
 
 def scheme(start_pool: int) -> MaskedReset | StartPool:

@@ -33,13 +33,15 @@ class Task:
 
     Subclasses set `observation_size`, `action_size`, `action_low` and `action_high` ([action_size]: the
     range of `brax_action_range`) and define `reset`, `step` and `observe`.  The three world methods are
-    identities here: the worlds of a batch share nothing.
+    identities here: the worlds of a batch share nothing.  `linesearch_chunk` is the chunk MJX's line
+    search runs in (`linesearch.py`; 0 here: no chunks, MJX's own loop or no MJX at all).
     """
 
     observation_size: int
     action_size: int
     action_low: np.ndarray
     action_high: np.ndarray
+    linesearch_chunk: int = 0
 
     def reset(self, key: jax.Array) -> Any:
         raise NotImplementedError
