@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import discount_jax as dj
-from discount_jax import envs, experiment, linesearch
+from discount_jax import envs, experiment
+from discount_jax.envs import linesearch
 
 # Warp against JAX over the 12 halfcheetah steps below (CPU, 2026-12-14, max abs difference measured): qpos 1.9e-6,
 # rewards 5.7e-6, observations 1.7e-4 (velocities up to 16).

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from discount_jax import envs, resets
+from discount_jax import envs
+from discount_jax.envs import resets
 
 
 def toy_reset(key, t0):

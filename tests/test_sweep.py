@@ -339,7 +339,7 @@ def test_checkpoints_round_trip_zero_size_leaves(tmp_path):
 
 def test_python_dash_m_is_the_command_with_every_subcommand():
     out = subprocess.run([sys.executable, "-m", "discount_jax", "--help"], capture_output=True, text=True, check=True)
-    for command in ("train", "sweep", "plot", "mrp", "bench"):
+    for command in ("train", "sweep", "plot", "mrp", "report", "compact"):
         assert command in out.stdout
 
 
@@ -348,15 +348,23 @@ def test_no_library_module_imports_the_command_line_and_no_imports_form_a_cycle(
     import pathlib
 
     package = pathlib.Path(sweep.__file__).parent
+
+    def name(path):  # "cli", "envs" (the subpackage's __init__), "envs.core"; the package's own is "__init__"
+        parts = path.relative_to(package).with_suffix("").parts
+        return ".".join(parts[:-1] if parts[-1] == "__init__" and len(parts) > 1 else parts)
+
+    modules = {name(path): path for path in package.rglob("*.py")}
     imports = {}
-    for path in package.glob("*.py"):  # every import, the lazy ones inside functions too
+    for module, path in modules.items():  # every import, the lazy ones inside functions too
         found = set()
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module == "discount_jax":
-                found |= {alias.name for alias in node.names}
-            elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("discount_jax."):
-                found.add(node.module.split(".")[1])
-        imports[path.stem] = found - {path.stem}
+            if isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "discount_jax":
+                base = node.module.partition(".")[2]  # "" for the package itself
+                for alias in node.names:  # a submodule by name, else a name of the module imported from
+                    sub = f"{base}.{alias.name}" if base else alias.name
+                    found.add(sub if sub in modules else base)
+        imports[module] = found - {module, ""}
+    assert {"envs", "envs.config", "envs.core", "cli"} <= set(imports) and "envs.config" in imports["envs"]
     assert sorted(m for m, found in imports.items() if "cli" in found) == ["__main__"]
 
     def reaches(start, module, seen):
@@ -366,30 +374,28 @@ def test_no_library_module_imports_the_command_line_and_no_imports_form_a_cycle(
 
 
 def test_resume_accepts_a_sweep_begun_before_an_option_existed_and_names_what_differs(tmp_path):
-    import dataclasses
-
     tiny = E.SCALES["tiny"]
-    identity = {"experiment": "ppo-gamma", "scale": "tiny", "scale_values": dataclasses.asdict(tiny)}
+    identity = {"experiment": "ppo-gamma", "scale": "tiny", "scale_values": tiny.values()}
     older = json.loads(json.dumps(identity))
     del older["scale_values"]["mjx_solver"]  # written before the option existed: its default
     (tmp_path / "sweep.json").write_text(json.dumps(older))
     resume.prepare(tmp_path, identity, resume=True, force=False)
     assert json.loads((tmp_path / "sweep.json").read_text()) == json.loads(json.dumps(identity))
     # The line-search chunk computes the same values: a sweep may resume with another.
-    same = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, mjx_linesearch_chunk=0))}
+    same = {**identity, "scale_values": E.with_options(tiny, mjx_linesearch_chunk=0).values()}
     resume.prepare(tmp_path, same, resume=True, force=False)
-    changed = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, mjx_solver=(4, 4)))}
+    changed = {**identity, "scale_values": E.with_options(tiny, mjx_solver=(4, 4)).values()}
     with pytest.raises(ValueError, match="differs in mjx_solver"):
         resume.prepare(tmp_path, changed, resume=True, force=False)
     with pytest.raises(ValueError, match="differs in experiment"):
         resume.prepare(tmp_path, {**identity, "experiment": "aux"}, resume=True, force=False)
     # A start pool gives the same values but another env state (its checkpoints differ): no resume across it.
-    pooled = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, start_pool=8))}
+    pooled = {**identity, "scale_values": E.with_options(tiny, start_pool=8).values()}
     with pytest.raises(ValueError, match="differs in start_pool"):
         resume.prepare(tmp_path, pooled, resume=True, force=False)
     # A marker from before the pool became the default (start_pool absent: it had none) resumes with
     # --start-pool 0 only; the default (None, 8 on the MuJoCo tasks) is refused.
-    no_pool = {**identity, "scale_values": dataclasses.asdict(E.with_options(tiny, start_pool=0))}
+    no_pool = {**identity, "scale_values": E.with_options(tiny, start_pool=0).values()}
     before = json.loads(json.dumps(no_pool))
     del before["scale_values"]["start_pool"]
     (tmp_path / "sweep.json").write_text(json.dumps(before))

@@ -1,7 +1,0 @@
-"""The old import path of `discount_jax.envs.resets`: the same module object, so that patching either patches both."""
-
-import sys
-
-from discount_jax.envs import resets as _module
-
-sys.modules[__name__] = _module
