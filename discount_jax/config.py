@@ -17,19 +17,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from discount_jax import envs
+from discount_jax import envs, variants
 from discount_jax.checks import check_int, is_int
+from discount_jax.variants import (  # noqa: F401 - the variant table's names, re-exported
+    ACTOR_WEIGHTINGS, ALGORITHMS, CRITIC_TARGETS, FHTD_TARGET, MC_TARGET, TD_TARGET, VARIANTS, Variant,
+)  # fmt: skip
 
-ALGORITHMS = ("ppo", "ppo_td", "ppo_td_ex", "ppo_fhtd", "dis_ppo", "aux_ppo")
-PPO, PPO_TD, PPO_TD_EX, PPO_FHTD, DIS_PPO, AUX_PPO = range(len(ALGORITHMS))
-MC_TARGET_ALGORITHMS = (PPO, DIS_PPO, AUX_PPO)
-UNDISCOUNTED_ADVANTAGE_ALGORITHMS = (PPO_TD_EX, PPO_FHTD)  # the actor's delta uses discount 1, whatever gamma_critic
-# The actor's per-sample weight w_t of the main surrogate term, with g = gamma_actor (SPEC §4; the
-# reference's `d_scheme` names in brackets): none 1 [no], discount g^t [unbias], complement
-# 1 - g^(t+1) [comp_unbias], inverse_linear 1/(t+1) [inv_linear], log_linear log(t+1) [log_linear].
-# The last three are the reference's unpublished weightings; DisPPO may select any of the five.
-ACTOR_WEIGHTINGS = ("none", "discount", "complement", "inverse_linear", "log_linear")
-NO_WEIGHT, DISCOUNT_WEIGHT, COMPLEMENT_WEIGHT, INVERSE_LINEAR_WEIGHT, LOG_LINEAR_WEIGHT = range(len(ACTOR_WEIGHTINGS))
 # Where PPO-TD-Ex's successors start [choice]: "paper" from S_t with the same t; "reference" from the
 # state after the main step (S_{t+1}, or the next episode's start) with t = 0, as the reference's oracle.
 TD_EX_BRANCHES = ("paper", "reference")
@@ -144,6 +137,11 @@ class HParams:
     and `td_ex_branch` (an index of `TD_EX_BRANCHES`) only for PPO-TD-Ex.
     `actor_weighting` (an index of `ACTOR_WEIGHTINGS`) is the main actor term's
     weight.  `flip_t0` is the reward flip step (`envs.NO_FLIP`: none).
+
+    `critic_target` (an index of `CRITIC_TARGETS`), `aux_head` (1: the aux term
+    joins the actor loss) and `advantage_discount` (the `gamma` of the actor's
+    `delta_t(gamma)`) are the algorithm's row of `VARIANTS` (`variants.traced_fields`):
+    the core reads them, never `algorithm`, which names the row for reports.
     """
 
     algorithm: jax.Array
@@ -161,15 +159,21 @@ class HParams:
     clip_epsilon: jax.Array
     actor_weighting: jax.Array
     td_ex_branch: jax.Array
+    critic_target: jax.Array
+    aux_head: jax.Array
+    advantage_discount: jax.Array
 
     @property
     def lr_critic(self) -> jax.Array:
         return self.lr_actor * self.critic_lr_ratio
 
 
-INT_FIELDS = ("algorithm", "horizon", "fhtd_param", "n_extra", "flip_t0", "actor_weighting", "td_ex_branch")
+INT_FIELDS = ("algorithm", "horizon", "fhtd_param", "n_extra", "flip_t0", "actor_weighting", "td_ex_branch",
+              "critic_target", "aux_head")  # fmt: skip
 NAMED_FIELDS = {"algorithm": ALGORITHMS, "actor_weighting": ACTOR_WEIGHTINGS, "td_ex_branch": TD_EX_BRANCHES}
 HPARAM_FIELDS = tuple(f.name for f in dataclasses.fields(HParams))
+# What the algorithm's name says in a results table: its row's critic target and aux head.
+ROW_ONLY_FIELDS = ("critic_target", "aux_head")
 
 
 def hparams(
@@ -192,8 +196,9 @@ def hparams(
 ) -> HParams:
     """One run's hyper-parameters from readable values (the paper's defaults).
 
-    `gamma_critic` defaults to 0.99, and to 1 for PPO-FHTD, whose heads bootstrap
-    without discount (it must be 1 there).  `gamma` (objective discount, for the
+    The algorithm's row of `VARIANTS` sets the traced fields the core reads
+    (`variants.traced_fields`).  `gamma_critic` defaults to 0.99, and to 1 for PPO-FHTD,
+    whose heads bootstrap without discount (it must be 1 there).  `gamma` (objective discount, for the
     discounted-return metric) defaults to `gamma_critic`.  `flip_t0=None` is no
     flip; `envs.flip_step(gamma)` gives the paper's `t0`.  The KL gate skips the
     actor step when the approximate KL exceeds `kl_threshold` (1.5 x 0.01, the
@@ -202,12 +207,11 @@ def hparams(
     AuxPPO, "none" otherwise; DisPPO may take any.  `td_ex_branch` is one of
     `TD_EX_BRANCHES`.
     """
-    if algorithm not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {algorithm!r}; allowed: {', '.join(ALGORITHMS)}")
+    row = variants.variant(algorithm)
     if gamma_critic is None:
-        gamma_critic = default_gamma_critic(algorithm)
+        gamma_critic = variants.default_gamma_critic(row)
     if actor_weighting is None:
-        actor_weighting = default_actor_weighting(algorithm)
+        actor_weighting = row.actor_weighting
     for name, value in (("actor_weighting", actor_weighting), ("td_ex_branch", td_ex_branch)):
         if value not in NAMED_FIELDS[name]:
             raise ValueError(f"unknown {name} {value!r}; allowed: {', '.join(NAMED_FIELDS[name])}")
@@ -227,6 +231,7 @@ def hparams(
         clip_epsilon=clip_epsilon,
         actor_weighting=ACTOR_WEIGHTINGS.index(actor_weighting),
         td_ex_branch=TD_EX_BRANCHES.index(td_ex_branch),
+        **variants.traced_fields(row, gamma_critic),
     )
     hp = HParams(**{k: np.asarray(v, np.int32 if k in INT_FIELDS else np.float32) for k, v in values.items()})
     check_hparams(hp)
@@ -235,12 +240,12 @@ def hparams(
 
 def default_gamma_critic(algorithm: str) -> float:
     """The critic's discount an algorithm has unless told otherwise: 1 for PPO-FHTD (its heads do not discount)."""
-    return 1.0 if algorithm == "ppo_fhtd" else 0.99
+    return variants.default_gamma_critic(variants.variant(algorithm))
 
 
 def default_actor_weighting(algorithm: str) -> str:
     """The actor weighting an algorithm has unless told otherwise: `gamma_actor^t` for DisPPO and AuxPPO."""
-    return "discount" if algorithm in ("dis_ppo", "aux_ppo") else "none"
+    return variants.variant(algorithm).actor_weighting
 
 
 def stack_hparams(grid: Sequence[HParams]) -> HParams:
@@ -258,12 +263,33 @@ def _bad(name: str, values: np.ndarray, ok: np.ndarray, allowed: str) -> None:
         raise ValueError(f"{name} = {np.ravel(bad)[0].item()!r}{where} is not allowed: {allowed}")
 
 
+def _column(value) -> np.ndarray:
+    """`value(row)` of each row of `VARIANTS`, indexed by algorithm id: checks a whole grid at once."""
+    return np.array([value(row) for row in VARIANTS.values()])
+
+
+def _names(where) -> str:
+    """The algorithms whose row satisfies `where(row)`, for messages."""
+    return ", ".join(name for name, row in VARIANTS.items() if where(row))
+
+
+def _rows_by(field: str) -> str:
+    """One field of the table for messages: 'mc for ppo, dis_ppo, aux_ppo; td for ppo_td, ...'."""
+    groups: dict[Any, list[str]] = {}
+    for name, row in VARIANTS.items():
+        groups.setdefault(getattr(row, field), []).append(name)
+    return "; ".join(f"{value} for {', '.join(names)}" for value, names in groups.items())
+
+
 def check_hparams(hp: HParams, static: StaticConfig | None = None) -> None:
     """Raises ValueError naming the first invalid value (single run or stacked grid).
 
-    With `static`, also checks the bounds that the program's shapes set:
-    `1 <= horizon <= h_max` for FHTD runs, `0 <= n_extra <= n_max` for TD-Ex runs,
-    and that a flip `t0` is given only to a program built with `flip=True`.
+    Each run's `critic_target`, `aux_head` and `advantage_discount` must be its
+    algorithm's row of `VARIANTS` (`variants.traced_fields`), and its other values
+    ones the row allows.  With `static`, also checks the bounds that the program's
+    shapes set: `1 <= horizon <= h_max` for FHTD targets, `0 <= n_extra <= n_max`
+    for runs with extra transitions, and that a flip `t0` is given only to a
+    program built with `flip=True`.
     """
     leaves = {name: np.asarray(getattr(hp, name)) for name in HPARAM_FIELDS}
     if any(isinstance(v, jax.core.Tracer) for v in leaves.values()):
@@ -276,48 +302,68 @@ def check_hparams(hp: HParams, static: StaticConfig | None = None) -> None:
     for name in ("lr_actor", "critic_lr_ratio", "kl_threshold", "clip_epsilon"):
         v = leaves[name]
         _bad(name, v, np.isfinite(v) & (v > 0), "a number > 0")
-    fhtd = alg == PPO_FHTD
-    tdex = alg == PPO_TD_EX
+    _check_row(leaves)
+    fhtd = leaves["critic_target"] == FHTD_TARGET
+    extra = _column(lambda r: r.extra_transitions)[alg]
     h, p, n = leaves["horizon"], leaves["fhtd_param"], leaves["n_extra"]
     _bad("horizon", h, h >= 1, "an integer >= 1")
     _bad("fhtd_param", p, (p == 1) | (p == 2), "1 or 2")
     _bad("n_extra", n, n >= 0, "an integer >= 0")
-    _bad("n_extra", n, tdex | (n == 0), "0 unless the algorithm is ppo_td_ex")
+    _bad("n_extra", n, extra | (n == 0), f"0 unless the algorithm is {_names(lambda r: r.extra_transitions)}")
     gc = leaves["gamma_critic"]
-    _bad("gamma_critic", gc, ~fhtd | (gc == 1), "1 for ppo_fhtd (its heads bootstrap without discount)")
+    _bad("gamma_critic", gc, ~fhtd | (gc == 1), f"1 for {_names(lambda r: r.critic_target == 'fhtd')} (its heads "
+         "bootstrap without discount)")  # fmt: skip
     w, branch = leaves["actor_weighting"], leaves["td_ex_branch"]
     _bad("actor_weighting", w, (w >= 0) & (w < len(ACTOR_WEIGHTINGS)), f"ids 0..{len(ACTOR_WEIGHTINGS) - 1} = "
          f"{ACTOR_WEIGHTINGS}")  # fmt: skip
-    _bad("actor_weighting", w, (alg == DIS_PPO) | (w == np.where(alg == AUX_PPO, DISCOUNT_WEIGHT, NO_WEIGHT)),
-         "the algorithm's own (discount for aux_ppo, none for the others); dis_ppo may take any")  # fmt: skip
+    own = _column(lambda r: ACTOR_WEIGHTINGS.index(r.actor_weighting))[alg]
+    _bad("actor_weighting", w, _column(lambda r: r.any_weighting)[alg] | (w == own),
+         f"the algorithm's own ({_rows_by('actor_weighting')}); {_names(lambda r: r.any_weighting)} may take any")
     _bad("td_ex_branch", branch, (branch == PAPER_BRANCH) | (branch == REFERENCE_BRANCH),
          f"ids 0..{len(TD_EX_BRANCHES) - 1} = {TD_EX_BRANCHES}")  # fmt: skip
-    _bad("td_ex_branch", branch, tdex | (branch == PAPER_BRANCH), "'paper' unless the algorithm is ppo_td_ex")
+    _bad("td_ex_branch", branch, extra | (branch == PAPER_BRANCH),
+         f"'paper' unless the algorithm is {_names(lambda r: r.extra_transitions)}")  # fmt: skip
     t0 = leaves["flip_t0"]
     _bad("flip_t0", t0, t0 >= 0, "an integer >= 0 (or None for no flip)")
     if static is None:
         return
-    _bad("horizon", h, ~fhtd | (h <= static.h_max), f"<= h_max = {static.h_max} of the static config for ppo_fhtd")
-    _bad("n_extra", n, ~tdex | (n <= static.n_max), f"<= n_max = {static.n_max} of the static config")
+    _bad("horizon", h, ~fhtd | (h <= static.h_max), f"<= h_max = {static.h_max} of the static config for "
+         f"{_names(lambda r: r.critic_target == 'fhtd')}")  # fmt: skip
+    _bad("n_extra", n, ~extra | (n <= static.n_max), f"<= n_max = {static.n_max} of the static config")
     if not static.flip:
         _bad("flip_t0", t0, t0 == envs.NO_FLIP, "None unless the static config has flip=True")
+
+
+def _check_row(leaves: dict[str, np.ndarray]) -> None:
+    """The traced fields of the variant table are each run's algorithm's row (`variants.traced_fields`)."""
+    alg, target, aux = leaves["algorithm"], leaves["critic_target"], leaves["aux_head"]
+    own_target = _column(lambda r: CRITIC_TARGETS.index(r.critic_target))[alg]
+    _bad("critic_target", target, target == own_target,
+         f"the algorithm's own (ids of {CRITIC_TARGETS}: {_rows_by('critic_target')})")  # fmt: skip
+    _bad("aux_head", aux, aux == _column(lambda r: int(r.aux_head))[alg],
+         f"the algorithm's own (1 for {_names(lambda r: r.aux_head)}, 0 for the others)")  # fmt: skip
+    discount, gamma_critic = leaves["advantage_discount"], leaves["gamma_critic"]
+    own = np.where(_column(lambda r: r.advantage_discount == variants.CRITIC_DISCOUNT)[alg], gamma_critic,
+                   _column(lambda r: variants.advantage_discount(r, np.nan)).astype(np.float32)[alg])  # fmt: skip
+    _bad("advantage_discount", discount, discount == own,
+         f"the algorithm's own ({_rows_by('advantage_discount')})")  # fmt: skip
 
 
 def hparams_table(hp: HParams) -> list[dict[str, Any]]:
     """Readable per-configuration rows of a (stacked or single) HParams.
 
     Ids become names; `advantage_discount` is the discount of the actor's delta that the
-    run uses (1 for PPO-TD-Ex and PPO-FHTD, `gamma_critic` otherwise).
+    run uses (1 for PPO-TD-Ex and PPO-FHTD, `gamma_critic` otherwise).  The algorithm's
+    name stands for the rest of its row (`ROW_ONLY_FIELDS`), which the table leaves out.
     """
-    leaves = {name: np.atleast_1d(np.asarray(getattr(hp, name))) for name in HPARAM_FIELDS}
+    names = [name for name in HPARAM_FIELDS if name not in ROW_ONLY_FIELDS]
+    leaves = {name: np.atleast_1d(np.asarray(getattr(hp, name))) for name in names}
     rows = []
     for i in range(len(leaves["algorithm"])):
-        row = {name: leaves[name][i].item() for name in HPARAM_FIELDS}
-        for name, names in NAMED_FIELDS.items():
-            row[name] = names[row[name]]
+        row = {name: leaves[name][i].item() for name in names}
+        for name, values in NAMED_FIELDS.items():
+            row[name] = values[row[name]]
         row["flip_t0"] = None if row["flip_t0"] == envs.NO_FLIP else row["flip_t0"]
-        undiscounted = ALGORITHMS.index(row["algorithm"]) in UNDISCOUNTED_ADVANTAGE_ALGORITHMS
-        row["advantage_discount"] = 1.0 if undiscounted else row["gamma_critic"]
         rows.append(row)
     return rows
 

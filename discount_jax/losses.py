@@ -1,6 +1,7 @@
 """Critic and actor losses for every variant (SPEC §3-§4), as pure functions returning `(loss, aux)`.
 
-A variant is data: the algorithm id in `HParams` selects the critic target and
+A variant is data: its row's traced fields in `HParams` (`critic_target`,
+`aux_head`, `actor_weighting`; `config.VARIANTS`) select the critic target and
 the actor weights with masks, so one compiled program can hold any mix.
 """
 
@@ -34,18 +35,14 @@ class Transitions:
     extra_next_obs: jax.Array  # [B, n_max, obs] normalised S^j_{t+1}
 
 
-def is_algorithm(hp: cfg.HParams, *ids: int) -> jax.Array:
-    return jnp.any(jnp.stack([hp.algorithm == i for i in ids]))
-
-
 def critic_loss(
     critic_params, apply_critic: Callable, batch: Transitions, hp: cfg.HParams, h_max: int
 ) -> tuple[jax.Array, jax.Array]:
     """`1/(2B) sum (v(S) - y)^2` with `y` the variant's target (no gradient through `y`).
 
-    MC (PPO, DisPPO, AuxPPO): `y = G_t`.  PPO-TD / TD-Ex: the TD-Ex average with
-    the current critic (`N = 0` is TD(0)).  FHTD: the mean over trained heads of
-    `1/(2B) sum (v^i(S) - R - m v^{i-1}(S'))^2`.
+    By `hp.critic_target`: "mc" (PPO, DisPPO, AuxPPO) `y = G_t`; "td" (PPO-TD, TD-Ex)
+    the TD-Ex average with the current critic (`N = 0` is TD(0)); "fhtd" the mean over
+    trained heads of `1/(2B) sum (v^i(S) - R - m v^{i-1}(S'))^2`.
     """
     value, heads = apply_critic(critic_params, batch.obs)
     value_next, heads_next = jax.lax.stop_gradient(apply_critic(critic_params, batch.next_obs))
@@ -59,7 +56,7 @@ def critic_loss(
     value_next_j = jnp.concatenate([value_next[:, None], value_extra], axis=-1)
     weight_j = jnp.broadcast_to((jnp.arange(n_max + 1) <= hp.n_extra).astype(jnp.float32), reward_j.shape)
     td_target = targets.td_ex_target(reward_j, mask_j, value_next_j, weight_j, hp.gamma_critic)
-    use_mc = is_algorithm(hp, *cfg.MC_TARGET_ALGORITHMS)
+    use_mc = hp.critic_target == cfg.MC_TARGET
     target = jax.lax.stop_gradient(jnp.where(use_mc, batch.mc_return, td_target))
     value_loss = 0.5 * jnp.mean(jnp.square(value - target))
     if not h_max:
@@ -68,7 +65,7 @@ def critic_loss(
     head_weights = targets.fhtd_head_weights(h_max, hp.horizon, hp.fhtd_param)
     per_head = 0.5 * jnp.mean(jnp.square(heads - head_targets), axis=0)
     fhtd_loss = jnp.sum(head_weights * per_head) / jnp.sum(head_weights)
-    loss = jnp.where(hp.algorithm == cfg.PPO_FHTD, fhtd_loss, value_loss)
+    loss = jnp.where(hp.critic_target == cfg.FHTD_TARGET, fhtd_loss, value_loss)
     return loss, loss
 
 
@@ -83,12 +80,12 @@ def actor_weights(hp: cfg.HParams, t: jax.Array) -> tuple[jax.Array, jax.Array]:
 
     `w_t` is the run's actor weighting (`cfg.ACTOR_WEIGHTINGS`): 1 (PPO, PPO-TD, TD-Ex,
     FHTD), `g^t` (DisPPO, AuxPPO), or one of the reference's `1 - g^(t+1)`, `1/(t+1)`,
-    `log(t+1)` (DisPPO only); `w'_t = 1 - g^t` for AuxPPO and 0 otherwise; `g = gamma_actor`
-    and `t` the episode step of each sample.
+    `log(t+1)` (DisPPO only); `w'_t = 1 - g^t` where `hp.aux_head` is 1 (AuxPPO) and 0
+    otherwise; `g = gamma_actor` and `t` the episode step of each sample.
     """
     discount = targets.discount_weights(t, hp.gamma_actor)
     main = jnp.take(targets.actor_weightings(t, hp.gamma_actor), hp.actor_weighting, axis=0)
-    aux = jnp.where(hp.algorithm == cfg.AUX_PPO, 1.0 - discount, 0.0)
+    aux = jnp.where(hp.aux_head == 1, 1.0 - discount, 0.0)
     return main, aux
 
 

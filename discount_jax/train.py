@@ -177,17 +177,20 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
         return (nxt, next_obs, normalizer, episodes, key), stored
 
     def make_batch(state: TrainState, hp: cfg.HParams, stored) -> losses.Transitions:
-        """Targets and advantages computed once per iteration, flattened to `[K * num_envs]`."""
+        """Targets and advantages computed once per iteration, flattened to `[K * num_envs]`.
+
+        `A_t = GAE(delta_t(g))`, `delta_t(g) = R' + g m_t v(S_{t+1}) - v(S_t)` with `g` the run's
+        `advantage_discount`, and `v = v^H` (head `H`) for the FHTD critic target; `G_t` the MC return.
+        """
         obs, action, log_prob, reward, mask, t, extra_reward, extra_mask, extra_obs = stored
         all_obs = jnp.concatenate([obs, state.obs[None]], axis=0)  # [K + 1, E, obs]
         value, heads = critic.apply(state.critic_params, all_obs)
         mc_return = targets.mc_returns(reward, mask, value[-1], hp.gamma_critic)
         horizon_value = value
-        if h_max:
-            horizon_value = jnp.where(hp.algorithm == cfg.PPO_FHTD, targets.select_head(heads, hp.horizon), value)
-        # TD-Ex and FHTD use the undiscounted delta for the actor; the rest delta(gamma_critic).
-        undiscounted = losses.is_algorithm(hp, *cfg.UNDISCOUNTED_ADVANTAGE_ALGORITHMS)
-        adv_gamma = jnp.where(undiscounted, 1.0, hp.gamma_critic)
+        if h_max:  # the FHTD target's advantage reads head H
+            fhtd = hp.critic_target == cfg.FHTD_TARGET
+            horizon_value = jnp.where(fhtd, targets.select_head(heads, hp.horizon), value)
+        adv_gamma = hp.advantage_discount  # the row's: 1 for TD-Ex and FHTD, gamma_critic for the others
         delta = targets.td_errors(reward, mask, horizon_value[:-1], horizon_value[1:], adv_gamma)
         advantage = targets.normalize_advantages(targets.gae(delta, mask, adv_gamma, hp.gae_lambda))
         flat = lambda x: x.reshape((static.batch_size,) + x.shape[2:])
