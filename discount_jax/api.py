@@ -75,10 +75,9 @@ def resolve_run(
     """`run`'s static config, hyper-parameters and seeds, validated (ValueError naming the value): nothing compiles."""
     static_kw, hp_kw = split_kwargs(options)
     hp = cfg.hparams(algorithm, **hp_kw)
-    if algorithm == "ppo_fhtd":
+    if int(hp.critic_target) == cfg.FHTD_TARGET:
         static_kw.setdefault("h_max", int(hp.horizon) if int(hp.fhtd_param) == 1 else 1024)
-    if algorithm == "ppo_td_ex":
-        static_kw.setdefault("n_max", int(hp.n_extra))
+    static_kw.setdefault("n_max", int(hp.n_extra))  # 0 unless the row takes extra transitions
     static_kw.setdefault("flip", hp_kw.get("flip_t0") is not None)
     seed_list = resolve_seeds(seeds)
     env = envs.EnvConfig(**{k: static_kw.pop(k) for k in envs.ENV_FIELDS if k in static_kw})

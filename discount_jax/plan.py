@@ -17,6 +17,7 @@ import pandas as pd
 
 from discount_jax import config as cfg
 from discount_jax import experiment as exp_mod
+from discount_jax import variants
 
 STAGES = ("search", "final")
 
@@ -33,13 +34,14 @@ class StagePlan:
 
 
 def static_for(experiment: exp_mod.Experiment, scale: exp_mod.Scale, task: str) -> cfg.StaticConfig:
-    """Shapes of a task's program: `h_max`/`n_max` from its largest horizon and extra count."""
+    """Shapes of a task's program: `h_max`/`n_max` from its largest horizon (FHTD targets) and extra count."""
     h_max = n_max = 0
     for config in experiment.configs:
         options = dict(config.options)
-        if config.algorithm == "ppo_fhtd":
+        row = variants.variant(config.algorithm)
+        if row.critic_target == "fhtd":
             h_max = max(h_max, 1024 if options.get("fhtd_param", 1) == 2 else options.get("horizon", 1))
-        if config.algorithm == "ppo_td_ex":
+        if row.extra_transitions:
             n_max = max(n_max, options.get("n_extra", 0))
     return cfg.StaticConfig(task=task, h_max=h_max, n_max=n_max, flip=True in experiment.flips, **scale.static_options())
 
