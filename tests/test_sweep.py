@@ -161,8 +161,9 @@ def test_sharded_over_four_host_devices_equals_one_device(full_sweep, experiment
         f"""
         import jax
         from discount_jax import experiment as E, sweep
+        from discount_jax.envs import EnvConfig
         assert len(jax.devices()) == 4
-        scale = E.{SCALE!r}
+        scale = E.{SCALE!r}  # its env's repr names EnvConfig
         sweep.run_sweep(E.load_experiment({str(experiment_file)!r}), "tiny", {str(out)!r}, scale=scale,
                         progress=False, plot=False)
         """
