@@ -296,9 +296,9 @@ def run_brax_seed(plan: Plan, seed: int, on_point: Callable[[dict], None], deadl
 
 def ours_static(plan: Plan) -> cfg.StaticConfig:
     s = plan.shapes
-    return cfg.StaticConfig(task=plan.task, backend=plan.backend, num_envs=s.num_envs, rollout_length=s.rollout_length,
-                            total_steps=plan.total_steps, num_minibatches=s.num_minibatches,
-                            epochs=s.updates_per_batch, hidden_sizes=HIDDEN)  # fmt: skip
+    return cfg.StaticConfig(task=plan.task, env=envs.EnvConfig(backend=plan.backend), num_envs=s.num_envs,
+                            rollout_length=s.rollout_length, total_steps=plan.total_steps,
+                            num_minibatches=s.num_minibatches, epochs=s.updates_per_batch, hidden_sizes=HIDDEN)  # fmt: skip
 
 
 def run_ours(plan: Plan, on_point: Callable[[dict], None], on_info: Callable[..., None],

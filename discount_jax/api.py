@@ -100,8 +100,9 @@ def run(
     """Trains one configuration for each seed in one compiled program; one row per (seed, iteration).
 
     `options` are static options (`rollout_length`, `num_envs`, `h_max`, ... of
-    `StaticConfig`, and the env's: `start_pool`, `mjx_impl`, ... of `envs.EnvConfig`) or hyper-parameters (`gamma_critic`, `horizon`, ... of
-    `hparams`).  `h_max`/`n_max`/`flip` default to what the configuration needs.
+    `StaticConfig`), the env's fields flat (`start_pool`, `mjx_impl`, ... of `envs.EnvConfig`, a
+    convenience: they make the `StaticConfig`'s `env`) or hyper-parameters (`gamma_critic`, `horizon`,
+    ... of `hparams`).  `h_max`/`n_max`/`flip` default to what the configuration needs.
     The iterations run in compiled chunks of up to `PROGRESS_CHUNK` (one
     program, the same for every chunk), so that `progress` can show a bar and
     SIGINT or SIGTERM stop the run between two polls (`interrupts`).

@@ -29,12 +29,10 @@ TD_EX_BRANCHES = ("paper", "reference")
 PAPER_BRANCH, REFERENCE_BRANCH = range(len(TD_EX_BRANCHES))
 
 
-@dataclasses.dataclass(frozen=True, init=False)
-class StaticConfig(envs.HoldsEnvConfig):
-    """Shapes and loop lengths of one compiled program (hashable), and the env it steps (`env`).
-
-    The env's fields may also be given and read flat (`StaticConfig(task="probe", start_pool=0)`,
-    `static.start_pool`; `envs.HoldsEnvConfig`).
+@dataclasses.dataclass(frozen=True)
+class StaticConfig:
+    """Shapes and loop lengths of one compiled program (hashable), and the env it steps (`env`, one
+    `envs.EnvConfig`: `StaticConfig(task="probe", env=EnvConfig(start_pool=0))`, `static.env.start_pool`).
 
     `h_max` is the number of FHTD heads (0: the program has no FHTD run) and
     `n_max` the number of branch successors per step (0: no PPO-TD-Ex run).
@@ -65,6 +63,8 @@ class StaticConfig(envs.HoldsEnvConfig):
     def __post_init__(self) -> None:
         if self.task not in envs.TASKS:
             raise ValueError(f"unknown task {self.task!r}; allowed: {', '.join(envs.TASKS)}")
+        if not isinstance(self.env, envs.EnvConfig):
+            raise ValueError(f"env must be an envs.EnvConfig, got {self.env!r}")
         self.env.check_task(self.task)
         if self.env.warp_worlds is not None:
             raise ValueError(f"env.warp_worlds={self.env.warp_worlds!r}: a StaticConfig sizes warp itself, from "

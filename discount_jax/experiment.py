@@ -56,12 +56,9 @@ class Config:
         return cfg.hparams(self.algorithm, lr_actor=lr_actor, critic_lr_ratio=critic_lr_ratio, **options)
 
 
-@dataclasses.dataclass(frozen=True, init=False)
-class Scale(envs.HoldsEnvConfig):
-    """How big a sweep is: steps, seeds, the learning-rate search and the trainer's loop sizes, and its env.
-
-    The env's fields may also be given and read flat (`scale.start_pool`; `envs.HoldsEnvConfig`).
-    """
+@dataclasses.dataclass(frozen=True)
+class Scale:
+    """How big a sweep is: steps, seeds, the learning-rate search and the trainer's loop sizes, and its env."""
 
     total_steps: int
     seeds: int
@@ -74,6 +71,10 @@ class Scale(envs.HoldsEnvConfig):
     chunk_iterations: int = 10
     checkpoint_every: int = 1  # chunks
     env: envs.EnvConfig = envs.EnvConfig()  # the paper's env unless an option says otherwise (envs.EnvConfig)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.env, envs.EnvConfig):
+            raise ValueError(f"env must be an envs.EnvConfig, got {self.env!r}")
 
     def static_options(self) -> dict[str, Any]:
         return dict(

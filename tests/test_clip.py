@@ -18,12 +18,13 @@ from discount_jax.train import make_trainer
 def test_the_clip_is_the_default_in_every_entry_point():
     assert dj.make_env("probe").clip_actions
     assert dj.StaticConfig(task="probe", total_steps=16, rollout_length=16, num_minibatches=1).make_env().clip_actions
-    assert all(scale.clip_actions for scale in exp_mod.SCALES.values())
+    assert all(scale.env.clip_actions for scale in exp_mod.SCALES.values())
     assert all(preset.env.clip_actions for preset in bench.PRESETS.values())
     assert not dj.make_env("probe", clip_actions=False).clip_actions
-    static = dj.StaticConfig(task="probe", total_steps=16, rollout_length=16, num_minibatches=1, clip_actions=False)
+    static = dj.StaticConfig(task="probe", total_steps=16, rollout_length=16, num_minibatches=1,
+                             env=dj.EnvConfig(clip_actions=False))
     assert not static.make_env().clip_actions
-    assert not exp_mod.with_options(exp_mod.SCALES["tiny"], clip_actions=False).clip_actions
+    assert not exp_mod.with_options(exp_mod.SCALES["tiny"], clip_actions=False).env.clip_actions
 
 
 @pytest.mark.parametrize("command", ["train", "sweep", "bench"])
@@ -39,7 +40,8 @@ def test_a_bad_clip_value_is_refused_with_the_value():
     with pytest.raises(ValueError, match="clip_actions must be True .* got 'yes'"):
         dj.make_env("probe", clip_actions="yes")
     with pytest.raises(ValueError, match="clip_actions must be True"):
-        dj.StaticConfig(task="probe", total_steps=16, rollout_length=16, num_minibatches=1, clip_actions=1)
+        dj.StaticConfig(task="probe", total_steps=16, rollout_length=16, num_minibatches=1,
+                        env=dj.EnvConfig(clip_actions=1))
 
 
 def test_the_clip_uses_the_task_action_range():

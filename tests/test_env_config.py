@@ -8,7 +8,7 @@ import re
 import pytest
 
 import bench
-from discount_jax import cli, config as cfg, envs, experiment
+from discount_jax import api, cli, config as cfg, envs, experiment
 from discount_jax.envs import linesearch, mjx_warp
 
 # Each bad value and (a part of) its message, literally: the value, and what is allowed.
@@ -162,3 +162,15 @@ def test_every_env_flag_sets_a_field_of_the_config_by_name():
     dests = {a.dest for a in parser._actions} - {"help"}
     assert dests <= set(envs.ENV_FIELDS)
     assert dests == {"backend", "mjx_solver", "mjx_linesearch_chunk", "mjx_impl", "start_pool", "clip_actions"}
+
+
+def test_the_python_api_takes_the_env_fields_flat_and_refuses_bad_ones_before_compiling():
+    static, _, _ = api.resolve_run("probe", total_steps=64, rollout_length=32, num_minibatches=2, start_pool=2,
+                                   task_kwargs=(("length", 4),))  # fmt: skip
+    assert static.env == envs.EnvConfig(start_pool=2, task_kwargs=(("length", 4),))
+    with pytest.raises(ValueError, match="unknown backend 'brax'"):
+        api.resolve_run("probe", total_steps=64, rollout_length=32, num_minibatches=2, backend="brax")
+    with pytest.raises(ValueError, match="env must be an envs.EnvConfig, got"):
+        cfg.StaticConfig(task="probe", env={"start_pool": 0})
+    with pytest.raises(TypeError):  # StaticConfig holds the env's fields in `env` only
+        cfg.StaticConfig(task="probe", start_pool=0)

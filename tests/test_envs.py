@@ -53,7 +53,7 @@ def test_mjx_solver_option_caps_the_solver_and_rejects_bad_values():
     with pytest.raises(ValueError, match="mjx backend"):
         dj.make_env("probe", mjx_solver=(4, 4))
     with pytest.raises(ValueError, match="mjx_solver must be"):
-        dj.StaticConfig(task="hopper", total_steps=2048, mjx_solver=(0, 1))
+        dj.StaticConfig(task="hopper", total_steps=2048, env=dj.EnvConfig(mjx_solver=(0, 1)))
 
 
 def test_wrong_action_shapes_raise():
@@ -280,7 +280,7 @@ def test_chunked_line_search_option_rejects_bad_values():
     with pytest.raises(ValueError, match="MuJoCo tasks on the mjx backend"):
         dj.make_env("probe", mjx_linesearch_chunk=8)
     with pytest.raises(ValueError, match="mjx_linesearch_chunk must be"):
-        dj.StaticConfig(task="hopper", total_steps=2048, mjx_linesearch_chunk=True)
+        dj.StaticConfig(task="hopper", total_steps=2048, env=dj.EnvConfig(mjx_linesearch_chunk=True))
 
 
 def test_default_line_search_falls_back_to_mjx_loop_where_mjx_has_no_while_loop_scan(monkeypatch):
@@ -338,7 +338,7 @@ def test_a_bad_start_pool_is_refused_with_the_value(value):
     with pytest.raises(ValueError, match=match):
         dj.make_env("probe", start_pool=value)
     with pytest.raises(ValueError, match=match):
-        dj.StaticConfig(task="probe", total_steps=2048, start_pool=value)
+        dj.StaticConfig(task="probe", total_steps=2048, env=dj.EnvConfig(start_pool=value))
     with pytest.raises(ValueError, match=match):
         experiment.with_options(experiment.get_scale("tiny"), start_pool=value)
 
@@ -347,9 +347,9 @@ def test_the_start_pool_defaults_to_eight_on_the_mujoco_tasks_and_none_on_the_pr
     assert dj.make_env("hopper").start_pool == envs.DEFAULT_START_POOL == 8
     assert dj.make_env("hopper", start_pool=0).start_pool == 0 and dj.make_env("probe").start_pool == 0
     assert dj.StaticConfig(task="hopper", total_steps=2048).make_env().start_pool == 8
-    assert dj.StaticConfig(task="hopper", total_steps=2048, start_pool=3).make_env().start_pool == 3
+    assert dj.StaticConfig(task="hopper", total_steps=2048, env=dj.EnvConfig(start_pool=3)).make_env().start_pool == 3
     scale = experiment.with_options(experiment.get_scale("tiny"), start_pool=0)
-    assert experiment.with_options(scale).start_pool == 0 and experiment.get_scale("tiny").start_pool is None
+    assert experiment.with_options(scale).env.start_pool == 0 and experiment.get_scale("tiny").env.start_pool is None
 
 
 def test_warp_refuses_more_worlds_than_its_buffers_hold_before_compiling(cheetah_rollout_on_warp):

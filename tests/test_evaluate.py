@@ -13,7 +13,7 @@ from discount_jax import evaluate, networks
 
 LENGTH, WEIGHT = 4, 1.0
 STATIC = dj.StaticConfig(task="probe", rollout_length=8, num_envs=2, num_minibatches=1, epochs=1, total_steps=16,
-                         task_kwargs=(("length", LENGTH), ("action_weight", WEIGHT)))  # fmt: skip
+                         env=dj.EnvConfig(task_kwargs=(("length", LENGTH), ("action_weight", WEIGHT))))  # fmt: skip
 HP = cfg.as_arrays(dj.hparams("ppo"))
 
 

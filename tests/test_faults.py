@@ -37,7 +37,7 @@ from discount_jax import sweep
 CALL_ITERATIONS = 3  # iterations per call of the compiled program; a run is two calls, as a sweep runs chunks
 STATIC = dj.StaticConfig(
     task="probe", total_steps=64 * 2 * CALL_ITERATIONS, rollout_length=64, num_minibatches=2, epochs=2,
-    task_kwargs=(("length", 8),),
+    env=dj.EnvConfig(task_kwargs=(("length", 8),)),
 )  # fmt: skip
 ABSURD_LR = 1e6  # Adam's first step at this rate takes the parameters to ~1e6: the losses overflow to NaN
 # The runs driven to NaN -> the call from which their learning rate is absurd (the first and last runs of the

@@ -314,8 +314,8 @@ def test_opt_in_protocol_and_physics_options_keep_the_transitions_per_iteration(
     scale = E.with_options(paper, envs_per_run=8, mjx_solver=(4, 4), mjx_linesearch_chunk=8)
     static = plan.static_for(E.load_experiment("ppo-gamma"), scale, "halfcheetah")
     assert (static.num_envs, static.rollout_length, static.batch_size) == (8, 256, 2048)
-    assert static.num_iterations == 977 and static.mjx_solver == (4, 4) and static.minibatch_size == 64
-    assert static.mjx_linesearch_chunk == 8
+    assert static.num_iterations == 977 and static.env.mjx_solver == (4, 4) and static.minibatch_size == 64
+    assert static.env.mjx_linesearch_chunk == 8
     assert E.with_options(paper) == paper  # both off by default
     assert hash(plan.static_for(E.load_experiment("ppo-gamma"), E.with_options(paper, mjx_solver=[4, 4]), "ant"))
     with pytest.raises(ValueError, match="must divide the rollout length 2048"):
@@ -456,7 +456,7 @@ def test_a_warp_sweep_program_is_sized_for_its_runs_on_one_device_only():
     from discount_jax import config as cfg
 
     scale = E.with_options(E.get_scale("tiny"), mjx_impl="warp")
-    assert scale.mjx_impl == "warp" and E.with_options(scale).mjx_impl == "warp"  # None keeps it
+    assert scale.env.mjx_impl == "warp" and E.with_options(scale).env.mjx_impl == "warp"  # None keeps it
     static = cfg.StaticConfig(task="halfcheetah", n_max=4, **scale.static_options())
     sized = programs.program_static(static, 12, 1)
     assert (sized.warp_runs, sized.warp_worlds) == (12, 12 * 4)  # runs x envs x TD-Ex successors

@@ -79,7 +79,7 @@ def test_the_reference_successor_of_an_episode_last_step_starts_the_next_episode
 @pytest.fixture(scope="module")
 def td_ex_rollouts():
     static = dj.StaticConfig(task="probe", total_steps=32, rollout_length=32, num_minibatches=1, epochs=1, n_max=1,
-                             task_kwargs=(("length", LENGTH),))  # fmt: skip
+                             env=dj.EnvConfig(task_kwargs=(("length", LENGTH),)))  # fmt: skip
     trainer = make_trainer(static)
     hp = dj.stack_hparams([dj.hparams("ppo_td_ex", n_extra=1, td_ex_branch=b) for b in cfg.TD_EX_BRANCHES])
     dj.check_hparams(hp, static)
@@ -187,7 +187,7 @@ def test_the_algorithms_keep_their_own_weighting():
 @pytest.fixture(scope="module")
 def weighting_grid():
     static = dj.StaticConfig(task="probe", total_steps=64 * 3, rollout_length=64, num_minibatches=2, epochs=2,
-                             task_kwargs=(("length", 8),))  # fmt: skip
+                             env=dj.EnvConfig(task_kwargs=(("length", 8),)))  # fmt: skip
     grid = [dj.hparams("dis_ppo", gamma_actor=0.9, actor_weighting=w, lr_actor=1e-3) for w in cfg.ACTOR_WEIGHTINGS]
     grid.append(dj.hparams("ppo", lr_actor=1e-3))
     hp = dj.stack_hparams(grid)
@@ -236,7 +236,7 @@ def test_fhtd_head_i_starts_the_same_whatever_h_max():
 def test_an_fhtd_run_is_the_same_in_a_program_of_more_heads():
     def run(h_max):
         static = dj.StaticConfig(task="probe", total_steps=64 * 2, rollout_length=64, num_minibatches=2, epochs=2,
-                                 h_max=h_max, task_kwargs=(("length", 8),))  # fmt: skip
+                                 h_max=h_max, env=dj.EnvConfig(task_kwargs=(("length", 8),)))  # fmt: skip
         hp = cfg.as_arrays(dj.hparams("ppo_fhtd", horizon=4, fhtd_param=1, lr_actor=1e-3))
         return jax.device_get(jax.jit(dj.make_train(static))(hp, jax.random.PRNGKey(7))[1])
 

@@ -130,7 +130,7 @@ def test_bounds_from_the_static_config_and_inside_stacked_grids():
     "kwargs, match",
     [
         (dict(task="pong"), "unknown task 'pong'"),
-        (dict(backend="brax"), "unknown backend 'brax'"),
+        (dict(env={"backend": "brax"}), "env must be an envs.EnvConfig, got {'backend': 'brax'}"),
         (dict(total_steps=100, rollout_length=64), "total_steps = 100 must be a multiple"),
         (dict(rollout_length=0), "rollout_length"),
         (dict(rollout_length=48, num_minibatches=32), "multiple of num_minibatches"),

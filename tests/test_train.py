@@ -9,7 +9,8 @@ import discount_jax as dj
 from discount_jax import config as cfg
 from discount_jax import networks
 
-PROBE = dict(task="probe", rollout_length=256, num_minibatches=8, epochs=4, task_kwargs=(("length", 8),))
+PROBE = dict(task="probe", rollout_length=256, num_minibatches=8, epochs=4,
+             env=dj.EnvConfig(task_kwargs=(("length", 8),)))  # fmt: skip
 STATIC = dj.StaticConfig(total_steps=256 * 30, h_max=8, n_max=2, **PROBE)
 SEEDS = jax.random.split(jax.random.PRNGKey(0), 2)
 
@@ -132,7 +133,7 @@ def test_a_start_pool_changes_no_value_of_a_run(num_envs):
     hp = cfg.as_arrays(dj.hparams("ppo_td_ex", gamma_critic=0.99, n_extra=2, lr_actor=1e-3))
     runs = []
     for pool in (0, 3):
-        static = dj.StaticConfig(total_steps=256 * 2, n_max=2, start_pool=pool, **probe)
+        static = dj.StaticConfig(total_steps=256 * 2, n_max=2, **dict(probe, env=probe["env"].replace(start_pool=pool)))
         state, metrics = jax.jit(dj.make_train(static))(hp, jax.random.PRNGKey(5))
         runs.append((jax.device_get(state), jax.device_get(metrics)))
     (plain, plain_metrics), (pooled, pooled_metrics) = runs
@@ -183,7 +184,7 @@ def test_fhtd_heads_converge_to_the_h_step_values_on_the_chain():
     length = 5
     static = dj.StaticConfig(
         task="probe", total_steps=256 * 80, rollout_length=256, num_minibatches=8, epochs=10, h_max=length,
-        task_kwargs=(("length", length), ("action_weight", 0.0)),  # every reward is 1
+        env=dj.EnvConfig(task_kwargs=(("length", length), ("action_weight", 0.0))),  # every reward is 1
     )  # fmt: skip
     grid = dj.stack_hparams([dj.hparams("ppo_fhtd", horizon=3, fhtd_param=p, lr_actor=1e-3) for p in (1, 2)])
     state, _ = jax.jit(jax.vmap(dj.make_train(static), (0, None)))(cfg.as_arrays(grid), jax.random.PRNGKey(0))

@@ -109,7 +109,7 @@ def test_a_row_is_validated_when_made():
 # --------------------------------------------------------------------------- the core reads the row, not the id
 
 STATIC = dj.StaticConfig(task="probe", total_steps=32 * 3, rollout_length=32, num_minibatches=2, epochs=2, h_max=3,
-                         n_max=1, task_kwargs=(("length", 8),))  # fmt: skip
+                         n_max=1, env=dj.EnvConfig(task_kwargs=(("length", 8),)))  # fmt: skip
 PAPER = {
     "ppo": dj.hparams("ppo", gamma_critic=GAMMA, lr_actor=1e-3),
     "ppo_td": dj.hparams("ppo_td", gamma_critic=GAMMA, lr_actor=1e-3),

@@ -10,7 +10,7 @@
 """
 
 from discount_jax.envs.config import (
-    DEFAULT_START_POOL, DEFAULT_TIME_LIMIT, ENV_FIELDS, MJX_IMPLS, EnvConfig, HoldsEnvConfig, check_clip_actions, check_start_pool,
+    DEFAULT_START_POOL, DEFAULT_TIME_LIMIT, ENV_FIELDS, MJX_IMPLS, EnvConfig, check_clip_actions, check_start_pool,
     resolve_start_pool,
 )  # fmt: skip
 from discount_jax.envs.core import (

@@ -176,38 +176,3 @@ def resolve_start_pool(task: str, start_pool: int | None) -> int:
 
 ENV_FIELDS = tuple(f.name for f in dataclasses.fields(EnvConfig))
 
-
-class HoldsEnvConfig:
-    """A frozen dataclass holding an `env: EnvConfig` field, which also takes and reads the env's fields flat.
-
-    `StaticConfig(task="probe", start_pool=0)` is `StaticConfig(task="probe", env=EnvConfig(start_pool=0))`
-    (flat options replace those of an `env` given with them), and `static.start_pool` reads `static.env`'s.
-    Generic over `ENV_FIELDS`, so a new env setting needs nothing here.  Use with `@dataclass(init=False)`:
-    `dataclasses.replace` goes through this `__init__` too.
-    """
-
-    def __init__(self, **options: Any) -> None:
-        fields = {f.name: f for f in dataclasses.fields(self)}
-        unknown = sorted(set(options) - set(fields) - set(ENV_FIELDS))
-        if unknown:
-            raise TypeError(f"{type(self).__name__} got an unexpected keyword argument {unknown[0]!r}")
-        flat = {k: options.pop(k) for k in ENV_FIELDS if k in options}
-        env = options.pop("env", None)
-        env = EnvConfig() if env is None else env
-        if not isinstance(env, EnvConfig):
-            raise ValueError(f"env must be an envs.EnvConfig, got {env!r}")
-        options["env"] = env.replace(**flat) if flat else env
-        for name, field in fields.items():
-            value = options[name] if name in options else field.default
-            if value is dataclasses.MISSING:
-                raise TypeError(f"{type(self).__name__} needs {name!r}")
-            object.__setattr__(self, name, value)
-        self.__post_init__()
-
-    def __post_init__(self) -> None:
-        pass
-
-    def __getattr__(self, name: str) -> Any:
-        if name in ENV_FIELDS:
-            return getattr(self.env, name)
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
