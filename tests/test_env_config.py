@@ -20,9 +20,9 @@ BAD = [
     (dict(clip_actions=1), "clip_actions must be True (clip to the task's action range) or False, got 1"),
     (dict(mjx_solver=(0, 1)), "mjx_solver must be (iterations, ls_iterations), integers >= 1, got (0, 1)"),
     (dict(mjx_solver=(4,)), "mjx_solver must be (iterations, ls_iterations), integers >= 1, got (4,)"),
-    (dict(mjx_linesearch_chunk=-1), "mjx_linesearch_chunk must be an integer >= 1, or 0 for MJX's own loop "
-                                    "(None: the default, 8), got -1"),
-    (dict(mjx_linesearch_chunk=True), "(None: the default, 8), got True"),
+    (dict(mjx_linesearch_chunk=-1), "mjx_linesearch_chunk must be an integer >= 0 (0: MJX's own loop; None: the "
+                                    "default, 8), got -1"),
+    (dict(mjx_linesearch_chunk=True), "(0: MJX's own loop; None: the default, 8), got True"),
     (dict(mjx_impl="wrap"), "unknown mjx_impl 'wrap'; allowed: jax, warp"),
     (dict(warp_worlds=2), "warp_worlds applies to mjx_impl='warp' only, got warp_worlds=2"),
     (dict(start_pool=-1), "start_pool must be an integer >= 0 (0: no pool), got -1"),

@@ -22,6 +22,8 @@ from typing import Any, Callable, Iterator
 import jax.numpy as jnp
 from jax import lax
 
+from discount_jax.checks import check_int
+
 DEFAULT_CHUNK = 8  # make_env's default on the MJX tasks; 0: MJX's own loop
 
 
@@ -55,11 +57,8 @@ def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: An
 
 
 def check_chunk(chunk: Any) -> None:
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 0:
-        raise ValueError(
-            f"mjx_linesearch_chunk must be an integer >= 1, or 0 for MJX's own loop (None: the default, "
-            f"{DEFAULT_CHUNK}), got {chunk!r}"
-        )
+    """A chunk length K >= 1, or 0 for MJX's own loop; `ValueError` naming the value otherwise."""
+    check_int("mjx_linesearch_chunk", chunk, minimum=0, allowed=f"0: MJX's own loop; None: the default, {DEFAULT_CHUNK}")
 
 
 def available() -> bool:
