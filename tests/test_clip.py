@@ -1,5 +1,6 @@
 """The action clip: the task sees `clip(a, low, high)`, the agent keeps the sample it drew (SPEC §2)."""
 
+import dataclasses
 import json
 
 import jax
@@ -52,26 +53,24 @@ def test_the_clip_uses_the_task_action_range():
     np.testing.assert_array_equal(np.asarray(raw), [-3.0, 0.25, 7.0])
 
 
-def _step_pair(envs_, action, scale):
-    """Reset, then one step with `action * scale` (beyond the range) and one with its clip, for each env, in one
-    program (one compile however many envs of the same task)."""
-    low, high = envs_[0].task.action_low, envs_[0].task.action_high
+def _steps_beyond_and_inside(clipped_env, raw_env, action, scale):
+    """From one reset, in one program (one compile per task): each env stepped with `action * scale` (beyond
+    the range) and with its clip (inside the range)."""
+    low, high = clipped_env.task.action_low, clipped_env.task.action_high
     beyond = jnp.asarray(action * scale, jnp.float32)
     inside = jnp.clip(beyond, low, high)
 
     def run(key):
-        out = []
-        for env in envs_:
-            state = env.reset(key)
-            out.append((env.transition(state, beyond), env.transition(state, inside)))
-        return out
+        state = clipped_env.reset(key)  # the clip plays no part in a reset: the raw env's start is the same
+        return [(env.transition(state, beyond), env.transition(state, inside)) for env in (clipped_env, raw_env)]
 
     return jax.jit(run)(jax.random.PRNGKey(3)), beyond, inside
 
 
 @pytest.mark.parametrize("task", ["halfcheetah", "humanoid"])
 def test_an_action_beyond_the_range_steps_exactly_as_its_clipped_version(task):
-    clipped_env, raw_env = dj.make_env(task, start_pool=0), dj.make_env(task, start_pool=0, clip_actions=False)
+    clipped_env = dj.make_env(task, start_pool=0)
+    raw_env = dataclasses.replace(clipped_env, clip_actions=False)  # the same task, built once
     low, high = clipped_env.task.action_low, clipped_env.task.action_high
     # Brax's actions are in [-1, 1] on every task: halfcheetah's controls are the actions; humanoid's step maps
     # [-1, 1] onto its control range of +-0.4.
@@ -80,9 +79,11 @@ def test_an_action_beyond_the_range_steps_exactly_as_its_clipped_version(task):
     ctrl = np.asarray(clipped_env.task.brax_env.sys.actuator_ctrlrange)
     np.testing.assert_allclose(ctrl, [[-0.4, 0.4]] * 17 if task == "humanoid" else [[-1.0, 1.0]] * 6)
     signs = np.where(np.arange(clipped_env.action_size) % 2 == 0, 1.0, -1.0)
-    [(beyond, inside), (raw_beyond, raw_inside)], raw_action, clipped = _step_pair([clipped_env, raw_env],
-                                                                                   signs * high, 3.0)
+    [(beyond, inside), (raw_beyond, raw_inside)], raw_action, clipped = _steps_beyond_and_inside(
+        clipped_env, raw_env, signs * high, 3.0)  # fmt: skip
     assert not np.allclose(np.asarray(raw_action), np.asarray(clipped))  # the action really is out of range
+    # With the clip, the action beyond the range is the step of its clipped version, exactly (compared within
+    # one env: the clip's place in the program changes XLA's fusion, and so float rounding).
     for a, b in zip(jax.tree.leaves(beyond), jax.tree.leaves(inside)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # Without the clip, MuJoCo still clamps the control (the same motion) but the task charges its control
