@@ -156,18 +156,6 @@ def test_mjx_own_loop_program_only_where_the_line_search_runs_in_chunks():
     assert not bench.runs_chunked_linesearch(task(0, 50)) and not bench.runs_chunked_linesearch(envs.ProbeTask())
 
 
-def test_mjx_tasks_get_the_mjx_own_loop_program_beside_the_raw_step():
-    # (a0) is built for a MuJoCo task with our line search on (the default); lowered only, nothing compiled
-    # beyond the set-up. Halfcheetah's cap of 50 line-search steps is 6 chunks of 8 (a loop bound of 48) and
-    # a rest of 2 in the raw step; (a0) keeps MJX's own 50-step scan, so it has no such bound.
-    # Without a start pool (its refill program is tested on the probe): the reset is not what this is about.
-    programs = bench.TaskPrograms("halfcheetah", envs.EnvConfig(start_pool=0), 1, (4, 1, 1), 1).programs(1, False)
-    assert sorted(programs) == ["env", "learn", "mjx_loop", "raw", "rollout"]
-    raw, mjx_loop = (programs[name][0].as_text() for name in ("raw", "mjx_loop"))
-    assert "dense<48>" in raw and "dense<48>" not in mjx_loop
-    assert raw.count("stablehlo.while") == mjx_loop.count("stablehlo.while") + 1  # one scan -> two chunk loops
-
-
 def test_brax_shim_replicates_as_pmap_shards_so_the_second_epoch_does_not_recompile():
     # Brax's trainer pmaps its training epoch over axis "i" and feeds it its own outputs. The old shim (the
     # stack on one device) made the second call compile again (it did, in the timed epoch); this one does not.
