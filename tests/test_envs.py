@@ -1,5 +1,6 @@
 """SPEC §1: the tasks and the transforms (time feature, limit, flip, auto-reset, branch)."""
 
+import dataclasses
 import re
 
 import jax
@@ -263,15 +264,19 @@ def test_chunked_line_search_gives_the_same_trajectories(task):
     # of 50 in unrolled chunks of 8. Ant's cap of 4 keeps MJX's own loop, the same program (pinned on its
     # jaxpr by the test above; one unrolled chunk without a `while` had moved ant's q by 8e-8 through XLA's
     # fusion).
-    plain, chunked = dj.make_env(task, mjx_linesearch_chunk=0), dj.make_env(task)
+    chunked = dj.make_env(task)
+    # The same Brax env with MJX's own loop (what `mjx_linesearch_chunk=0` builds), without building it again.
+    plain = dataclasses.replace(chunked, task=envs.BraxTask(task, chunked.task.brax_env, linesearch_chunk=0))
     assert (plain.task.linesearch_chunk, chunked.task.linesearch_chunk) == (0, linesearch.DEFAULT_CHUNK)
+    assert dj.make_env(task, mjx_linesearch_chunk=0).task.linesearch_chunk == 0
     actions = jax.random.uniform(jax.random.PRNGKey(1), (12, 2, plain.action_size), minval=-1.0, maxval=1.0)
 
     def rollout(env):  # the reset's forward runs in `reset`; the steps need no auto-reset (12 of 1000)
         state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
         return lax.scan(lambda s, a: (jax.vmap(env.transition)(s, a), s.obs), state, actions)[1]
 
-    np.testing.assert_array_equal(jax.jit(lambda: rollout(plain))(), jax.jit(lambda: rollout(chunked))())
+    got_plain, got_chunked = jax.jit(lambda: (rollout(plain), rollout(chunked)))()  # one program, both loops
+    np.testing.assert_array_equal(got_plain, got_chunked)
 
 
 def test_chunked_line_search_option_rejects_bad_values():
