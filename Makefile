@@ -25,7 +25,7 @@ $(STAMP): pyproject.toml
 # the 2-core machines), each test file on one of them so that its compiled fixtures are built once.
 PYTEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile; rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest: no tests collected"; exit 0; fi; exit $$rc
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder; rc=$$?; if [ $$rc -eq 5 ]; then echo "pytest: no tests collected"; exit 0; fi; exit $$rc
 
 sweep: $(STAMP)
 	$(CLI) sweep $(EXP) --scale $(SCALE) --out $(OUT) $(SWEEP_ARGS)

@@ -19,3 +19,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 jax.config.update("jax_numpy_rank_promotion", "raise")
 # Results compared to float tolerance depend on it: full float32 matmuls.
 jax.config.update("jax_default_matmul_precision", "float32")
+
+# The files that take longest on the 2-core CPU, longest first (measured with `--durations`). `make test` hands
+# each file to one of two workers in collection order (`--dist loadfile --no-loadscope-reorder`): starting
+# with these keeps one worker from running a long MuJoCo file alone at the end.
+LONGEST_FIRST = ("test_envs.py", "test_sweep.py", "test_train.py", "test_mujoco_smoke.py", "test_clip.py",
+                 "test_bench.py", "test_faults.py", "test_switches.py", "test_evaluate.py")  # fmt: skip
+
+
+def pytest_collection_modifyitems(items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: within a file, the file's order
