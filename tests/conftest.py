@@ -7,7 +7,7 @@ from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # XLA's CPU backend without LLVM's optimisations: the suite's time is mostly compiling (MJX's step above all),
-# which this makes about 30 % shorter, while its programs run a few steps each. The operations are the same,
+# which this shortens (BENCHMARKS.md, "Test suite"), while its programs run a few steps each. The operations are the same,
 # so every identity between programs holds; values differ from an optimised build at float rounding. The
 # sweeps the tests start as subprocesses inherit it.
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):

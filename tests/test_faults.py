@@ -12,6 +12,9 @@
 (c) SIGTERM in the middle of the same sweep and Ctrl-C during its compile: a prompt stop, exit 143 / 130, one
     line naming what was running, what is safe and the command that continues, which then gives the
     uninterrupted result.
+
+Every test here is marked `slow` (their time: BENCHMARKS.md, "Test suite"): `make test` and CI run them;
+`pytest -m "not slow"` leaves them out of a quick run.
 """
 
 import os
@@ -27,6 +30,8 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
+
+pytestmark = pytest.mark.slow
 
 import discount_jax as dj
 from discount_jax import config as cfg
