@@ -7,11 +7,14 @@ from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # XLA's CPU backend without LLVM's optimisations: the suite's time is mostly compiling (MJX's step above all),
-# which this shortens (BENCHMARKS.md, "Test suite"), while its programs run a few steps each. The operations are the same,
-# so every identity between programs holds; values differ from an optimised build at float rounding. The
-# sweeps the tests start as subprocesses inherit it.
+# which this shortens (BENCHMARKS.md, "Test suite"), while its programs run a few steps each. The operations
+# are the same, so every identity between programs holds; values differ from an optimised build at float
+# rounding. The sweeps the tests start as subprocesses inherit it (and the setting below).
 if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
+# No Python traceback in each operation's location: lowering and compiling carry less (about a fifth less time
+# for the MuJoCo programs); an XLA error then names no source line, a Python one still does.
+os.environ.setdefault("JAX_TRACEBACK_IN_LOCATIONS_LIMIT", "0")
 import jax  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
