@@ -80,9 +80,7 @@ class EnvConfig:
         if self.start_pool is not None:
             check_start_pool(self.start_pool)
         object.__setattr__(self, "task_kwargs", task_kwargs_pairs(self.task_kwargs))
-        mjx_only = [name for name, on in (("mjx_solver", self.mjx_solver is not None),
-                                          ("mjx_linesearch_chunk", self.mjx_linesearch_chunk is not None),
-                                          ("mjx_impl='warp'", self.mjx_impl == "warp")) if on]  # fmt: skip
+        mjx_only = self.mjx_options()
         if mjx_only and self.backend != "mjx":
             raise ValueError(f"{mjx_only[0]} applies to the MuJoCo tasks on the mjx backend, got backend "
                              f"{self.backend!r}")  # fmt: skip
@@ -91,18 +89,22 @@ class EnvConfig:
         """This config with `changes` (field names), validated again."""
         return dataclasses.replace(self, **changes)
 
+    def mjx_options(self) -> list[str]:
+        """The options set here that only MJX's MuJoCo tasks take, as the refusals name them."""
+        return [name for name, on in (("mjx_solver", self.mjx_solver is not None),
+                                      ("mjx_linesearch_chunk", self.mjx_linesearch_chunk is not None),
+                                      ("mjx_impl='warp'", self.mjx_impl == "warp")) if on]  # fmt: skip
+
     def check_task(self, task: str) -> None:
         """Refuses a task this config cannot build: an unknown one, or MJX options on the probe."""
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")
         if task in MUJOCO_TASKS:
             return
-        for name, on in (("mjx_solver", self.mjx_solver is not None),
-                         ("mjx_linesearch_chunk", self.mjx_linesearch_chunk is not None),
-                         ("mjx_impl='warp'", self.mjx_impl == "warp")):  # fmt: skip
-            if on:
-                raise ValueError(f"{name} applies to the MuJoCo tasks on the mjx backend, got {task!r} on "
-                                 f"{self.backend!r}")  # fmt: skip
+        mjx_only = self.mjx_options()
+        if mjx_only:
+            raise ValueError(f"{mjx_only[0]} applies to the MuJoCo tasks on the mjx backend, got {task!r} on "
+                             f"{self.backend!r}")  # fmt: skip
 
     def resolved(self, task: str) -> "EnvConfig":
         """This config as `task` runs it: the start pool and the line-search chunk resolved from None."""
