@@ -6,12 +6,15 @@ import sys
 from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-# XLA's CPU backend without LLVM's optimisations: the suite's time is mostly compiling (MJX's step above all),
-# which this shortens (BENCHMARKS.md, "Test suite"), while its programs run a few steps each. The operations
-# are the same, so every identity between programs holds; values differ from an optimised build at float
-# rounding. The sweeps the tests start as subprocesses inherit it (and the setting below).
-if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
+# XLA's CPU backend without LLVM's optimisations, and its fusions emitted by the older elemental emitter rather
+# than the MLIR fusion emitters: the suite's time is mostly compiling, which both shorten (BENCHMARKS.md, "Test
+# suite"; the emitters halve the code generation of the probe's training programs), while its programs run a
+# few steps each. The operations are the same, so every identity within a program holds; values differ from the
+# default build at float rounding, as two differently fused programs may. The sweeps the tests start as
+# subprocesses inherit these settings (and the one below).
+for flag in ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false"):
+    if flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
 # No Python traceback in each operation's location: lowering and compiling carry less (about a fifth less time
 # for the MuJoCo programs); an XLA error then names no source line, a Python one still does.
 os.environ.setdefault("JAX_TRACEBACK_IN_LOCATIONS_LIMIT", "0")

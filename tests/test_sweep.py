@@ -168,7 +168,8 @@ def test_sharded_over_four_host_devices_equals_one_device(full_sweep, experiment
                         progress=False, plot=False)
         """
     )
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=4".strip()  # and the suite's
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu")
     subprocess.run([sys.executable, "-c", script], check=True, env=env, timeout=600)
     config = json.loads((out / "config.json").read_text())
     assert config["device"]["device_count"] == 4 and config["stages"]["probe-final"]["devices"] == 4

@@ -138,8 +138,12 @@ def test_a_start_pool_changes_no_value_of_a_run(num_envs):
         runs.append((jax.device_get(state), jax.device_get(metrics)))
     (plain, plain_metrics), (pooled, pooled_metrics) = runs
     assert plain.env_state.pool is None and pooled.env_state.pool is not None
-    jax.tree.map(np.testing.assert_array_equal, plain_metrics, pooled_metrics)
-    jax.tree.map(np.testing.assert_array_equal, plain.actor_params, pooled.actor_params)
+    # Two programs: the pool draws its starts in a batch of another width, which XLA may round differently
+    # (`Env.step`), so the runs agree to float32 rounding (seen: 3e-8), not bit for bit. A start taken from the
+    # wrong episode or key would change them at once.
+    same = lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)  # noqa: E731
+    jax.tree.map(same, plain_metrics, pooled_metrics)
+    jax.tree.map(same, plain.actor_params, pooled.actor_params)
     np.testing.assert_array_equal(plain.env_state.episode, pooled.env_state.episode)
     assert int(np.min(pooled.env_state.episode)) >= 60 // num_envs
 
