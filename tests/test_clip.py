@@ -55,21 +55,23 @@ def test_the_clip_uses_the_task_action_range():
 
 def _steps_beyond_and_inside(clipped_env, raw_env, action, scale):
     """From one reset, in one program (one compile per task): each env stepped with `action * scale` (beyond
-    the range) and with its clip (inside the range)."""
+    the range) and with its clip (inside the range), the two as the rows of one batched transition per env."""
     low, high = clipped_env.task.action_low, clipped_env.task.action_high
     beyond = jnp.asarray(action * scale, jnp.float32)
     inside = jnp.clip(beyond, low, high)
 
     def run(key):
         state = clipped_env.reset(key)  # the clip plays no part in a reset: the raw env's start is the same
-        return [(env.transition(state, beyond), env.transition(state, inside)) for env in (clipped_env, raw_env)]
+        both = jnp.stack([beyond, inside])
+        return [jax.vmap(env.transition, in_axes=(None, 0))(state, both) for env in (clipped_env, raw_env)]
 
-    return jax.jit(run)(jax.random.PRNGKey(3)), beyond, inside
+    return jax.device_get(jax.jit(run)(jax.random.PRNGKey(3))), beyond, inside
 
 
 @pytest.mark.parametrize("task", ["halfcheetah", "humanoid"])
 def test_an_action_beyond_the_range_steps_exactly_as_its_clipped_version(task):
-    clipped_env = dj.make_env(task, start_pool=0)
+    # MJX's own line-search loop: the same physics as the default's chunks (test_envs), and a shorter compile.
+    clipped_env = dj.make_env(task, start_pool=0, mjx_linesearch_chunk=0)
     raw_env = dataclasses.replace(clipped_env, clip_actions=False)  # the same task, built once
     low, high = clipped_env.task.action_low, clipped_env.task.action_high
     # Brax's actions are in [-1, 1] on every task: halfcheetah's controls are the actions; humanoid's step maps
@@ -79,11 +81,12 @@ def test_an_action_beyond_the_range_steps_exactly_as_its_clipped_version(task):
     ctrl = np.asarray(clipped_env.task.brax_env.sys.actuator_ctrlrange)
     np.testing.assert_allclose(ctrl, [[-0.4, 0.4]] * 17 if task == "humanoid" else [[-1.0, 1.0]] * 6)
     signs = np.where(np.arange(clipped_env.action_size) % 2 == 0, 1.0, -1.0)
-    [(beyond, inside), (raw_beyond, raw_inside)], raw_action, clipped = _steps_beyond_and_inside(
-        clipped_env, raw_env, signs * high, 3.0)  # fmt: skip
+    (clipped_rows, raw_rows), raw_action, clipped = _steps_beyond_and_inside(clipped_env, raw_env, signs * high, 3.0)
+    beyond, inside = (jax.tree.map(lambda x, i=i: x[i], clipped_rows) for i in (0, 1))
+    raw_beyond, raw_inside = (jax.tree.map(lambda x, i=i: x[i], raw_rows) for i in (0, 1))
     assert not np.allclose(np.asarray(raw_action), np.asarray(clipped))  # the action really is out of range
     # With the clip, the action beyond the range is the step of its clipped version, exactly (compared within
-    # one env: the clip's place in the program changes XLA's fusion, and so float rounding).
+    # one env's batched transition: the clip's place in the program changes XLA's fusion, and so float rounding).
     for a, b in zip(jax.tree.leaves(beyond), jax.tree.leaves(inside)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # Without the clip, MuJoCo still clamps the control (the same motion) but the task charges its control

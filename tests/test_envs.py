@@ -183,8 +183,9 @@ def cheetah_rollout():
     """One compiled MJX program for every halfcheetah check: 12 steps, episodes of 5, branching at each.
 
     Without a start pool (the default on MuJoCo tasks is 8): the resets here come in packed rounds, the path the
-    warp fixture's pool is compared against."""
-    env = dj.make_env("halfcheetah", time_limit=5, flip_t0=2, start_pool=0)
+    warp fixture's pool is compared against. With MJX's own line-search loop, which compiles in about two thirds
+    of the time of the default's unrolled chunks and gives the same physics bit for bit (tested below)."""
+    env = dj.make_env("halfcheetah", time_limit=5, flip_t0=2, start_pool=0, mjx_linesearch_chunk=0)
     return env, jax.device_get(jax.jit(jax.vmap(cheetah_program(env)))(CHEETAH_KEYS))
 
 
@@ -362,7 +363,7 @@ def test_warp_refuses_more_worlds_than_its_buffers_hold_before_compiling(cheetah
     three = jax.random.split(jax.random.PRNGKey(1), 3)
     with pytest.raises(ValueError, match="branch runs 6 worlds at once, but the env was built for warp_worlds=4"):
         jax.jit(jax.vmap(rollout)).lower(three)
-    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(1), 6))
+    state = jax.eval_shape(jax.vmap(env.reset), jax.random.split(jax.random.PRNGKey(1), 6))  # shapes suffice
     with pytest.raises(ValueError, match="step runs 6 worlds at once"):
         jax.jit(jax.vmap(env.step)).lower(state, jnp.zeros((6, env.action_size)))
 
@@ -396,10 +397,15 @@ def test_slicing_a_batch_of_warp_states_keeps_the_shared_contact_buffer(cheetah_
     # `bench` slices its start states per R: the per-world fields are cut, the buffer all worlds share is kept
     # whole (warp checks its size), and the sliced batch steps as the first envs of the full one do.
     env = cheetah_rollout_on_warp[0]
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(2), 4))
-    dist = state.sim.pipeline_state._impl.contact__dist
-    two = env.map_per_world(lambda x: x[:2], state)
-    assert two.obs.shape[0] == 2 and two.sim.pipeline_state._impl.contact__dist.shape == dist.shape == (dist.shape[0],)
     actions = jax.random.uniform(jax.random.PRNGKey(3), (4, env.action_size), minval=-1, maxval=1)
-    step = jax.jit(jax.vmap(env.step))
-    np.testing.assert_allclose(step(two, actions[:2]).obs, step(state, actions).obs[:2], rtol=0, atol=1e-5)
+
+    def sliced_and_whole(keys):  # one program
+        state = jax.vmap(env.reset)(keys)
+        two = env.map_per_world(lambda x: x[:2], state)
+        step = jax.vmap(env.step)
+        return state, two, step(two, actions[:2]).obs, step(state, actions).obs[:2]
+
+    state, two, two_stepped, whole_stepped = jax.jit(sliced_and_whole)(jax.random.split(jax.random.PRNGKey(2), 4))
+    dist = state.sim.pipeline_state._impl.contact__dist
+    assert two.obs.shape[0] == 2 and two.sim.pipeline_state._impl.contact__dist.shape == dist.shape == (dist.shape[0],)
+    np.testing.assert_allclose(two_stepped, whole_stepped, rtol=0, atol=1e-5)
