@@ -12,9 +12,11 @@ from discount_jax import config as cfg
 
 
 def test_every_variant_runs_on_halfcheetah_in_one_program():
+    # MJX's own line-search loop: its chunked version, the default, is the same physics bit for bit (test_envs) and
+    # takes half again as long to compile. It keeps the default start pool.
     static = dj.StaticConfig(
         task="halfcheetah", total_steps=64, rollout_length=32, num_minibatches=2, epochs=1, h_max=4, n_max=2,
-        flip=True,
+        flip=True, env=dj.EnvConfig(mjx_linesearch_chunk=0),
     )  # fmt: skip
     grid = dj.stack_hparams(
         [
