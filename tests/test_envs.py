@@ -2,6 +2,7 @@
 
 import dataclasses
 import re
+import types
 
 import jax
 import jax.numpy as jnp
@@ -265,6 +266,9 @@ def test_chunked_line_search_gives_the_same_trajectories(task):
     # of 50 in unrolled chunks of 8. Ant's cap of 4 keeps MJX's own loop, the same program (pinned on its
     # jaxpr by the test above; one unrolled chunk without a `while` had moved ant's q by 8e-8 through XLA's
     # fusion).
+    # Compiled with XLA's default fusion emitters, not the suite's elemental one (conftest.py): under that one
+    # a MuJoCo step's float rounding depends on the program around it (the plain loop alone and beside the
+    # chunked one differ by 1e-3 after 12 steps), under the default neither the chunks nor the program do.
     chunked = dj.make_env(task)
     # The same Brax env with MJX's own loop (what `mjx_linesearch_chunk=0` builds), without building it again.
     plain = dataclasses.replace(chunked, task=envs.BraxTask(task, chunked.task.brax_env, linesearch_chunk=0))
@@ -276,8 +280,40 @@ def test_chunked_line_search_gives_the_same_trajectories(task):
         state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
         return lax.scan(lambda s, a: (jax.vmap(env.transition)(s, a), s.obs), state, actions)[1]
 
-    got_plain, got_chunked = jax.jit(lambda: (rollout(plain), rollout(chunked)))()  # one program, both loops
+    program = jax.jit(lambda: (rollout(plain), rollout(chunked))).lower()  # one program, both loops
+    got_plain, got_chunked = program.compile({"xla_cpu_use_fusion_emitters": True})()
     np.testing.assert_array_equal(got_plain, got_chunked)
+
+
+def test_a_program_traces_brax_reset_and_step_once_whatever_their_call_sites():
+    # Brax's `fast` env (its unit-test env) counts the traces of its reset and step. A program that resets,
+    # branches, steps and resets where episodes end (time limit 2) calls each from several places; each is
+    # traced once (at most once for the reset, which `BraxTask` already traced for its observation size).
+    from brax.envs import fast as brax_fast
+
+    class Fast(brax_fast.Fast):  # its reward and done at reset as those of its step: float32, not weak-typed
+        def reset(self, rng):
+            return super().reset(rng).replace(reward=jnp.zeros(()), done=jnp.zeros(()))
+
+    fast = Fast()
+    fast.sys = types.SimpleNamespace(actuator_ctrlrange=np.array([[-1.0, 1.0]]))  # what `brax_action_range` reads
+    env = envs.Env(task_name="fast", task=envs.BraxTask("fast", fast), backend="mjx", time_limit=2)
+    before = fast.reset_count, fast.step_count
+
+    def program(key):
+        state = env.reset(key)
+        actions = jnp.ones((3, env.action_size))
+        branch_and_step = lambda s, a: (env.step(s, a), env.branch(s, jnp.stack([a, -a])))
+        return lax.scan(branch_and_step, state, actions)
+
+    jax.make_jaxpr(jax.vmap(program))(jax.random.split(jax.random.PRNGKey(0), 2))
+    assert fast.reset_count - before[0] <= 1 and fast.step_count - before[1] == 1
+    task = envs.BraxTask("fast", fast)
+    task._reset, task._step = task._brax_reset, task._brax_step  # Brax's functions called directly: traced per call
+    env = dataclasses.replace(env, task=task)
+    before = fast.reset_count, fast.step_count
+    jax.make_jaxpr(jax.vmap(program))(jax.random.split(jax.random.PRNGKey(0), 2))
+    assert fast.reset_count - before[0] > 1 and fast.step_count - before[1] == 2
 
 
 def test_chunked_line_search_option_rejects_bad_values():

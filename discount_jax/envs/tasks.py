@@ -100,12 +100,20 @@ class BraxTask(Task):
     MJX and Brax rely on implicit rank promotion internally, so their calls run
     with it allowed even where the caller (our tests) raises on it.  On mjx,
     `linesearch_chunk` runs MJX's line search in chunks (`linesearch.py`; 0: MJX's own loop).
+
+    Brax's reset and step run as jitted functions of their own: a program that calls them from several
+    places (the reset, the resets where episodes end, the step, TD-Ex's successors) traces each once and
+    calls that trace, rather than tracing MuJoCo's step again at every call site: a shorter trace and
+    lowering (`BENCHMARKS.md`, "Test suite").  XLA inlines the calls; under its default CPU settings the
+    values are those of the program traced call by call, bit for bit (halfcheetah, 12 steps, both
+    line-search loops).
     """
 
     def __init__(self, name: str, env: Any, linesearch_chunk: int = 0):
         self.name = name
         self.linesearch_chunk = linesearch_chunk
         self.brax_env = env
+        self._reset, self._step = jax.jit(self._brax_reset), jax.jit(self._brax_step)
         # Brax's `observation_size` runs a reset eagerly; the shape alone is enough.
         shape = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape
         self.observation_size = int(shape[-1])
@@ -117,17 +125,23 @@ class BraxTask(Task):
         return linesearch.chunked_linesearch(self.linesearch_chunk)
 
     def reset(self, key: jax.Array) -> Any:
-        with jax.numpy_rank_promotion("allow"), self._linesearch():
-            return self.brax_env.reset(key)
+        return self._reset(key)
 
     def step(self, sim: Any, action: jax.Array):
-        with jax.numpy_rank_promotion("allow"), self._linesearch():
-            nxt = self.brax_env.step(sim, action)
+        nxt = self._step(sim, action)
         # Brax reports done for natural terminations only (we apply no Brax wrappers).
         return nxt, nxt.obs, nxt.reward, nxt.done
 
     def observe(self, sim: Any) -> jax.Array:
         return sim.obs
+
+    def _brax_reset(self, key: jax.Array) -> Any:
+        with jax.numpy_rank_promotion("allow"), self._linesearch():
+            return self.brax_env.reset(key)
+
+    def _brax_step(self, sim: Any, action: jax.Array) -> Any:
+        with jax.numpy_rank_promotion("allow"), self._linesearch():
+            return self.brax_env.step(sim, action)
 
 
 @struct.dataclass
