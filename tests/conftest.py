@@ -9,9 +9,10 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # XLA's CPU backend without LLVM's optimisations, and its fusions emitted by the older elemental emitter rather
 # than the MLIR fusion emitters: the suite's time is mostly compiling, which both shorten (BENCHMARKS.md, "Test
 # suite"; the emitters halve the code generation of the probe's training programs), while its programs run a
-# few steps each. The operations are the same, so every identity within a program holds; values differ from the
-# default build at float rounding, as two differently fused programs may. The sweeps the tests start as
-# subprocesses inherit these settings (and the one below).
+# few steps each. Values differ from the default build at float rounding, as two differently fused programs may;
+# under the elemental emitter a MuJoCo step's rounding can also depend on the program around it, so a test that
+# compares two MuJoCo programs bit for bit compiles under the default emitters (test_envs, the line search). The
+# sweeps the tests start as subprocesses inherit these settings (and the one below).
 for flag in ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false"):
     if flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flag}".strip()
