@@ -30,8 +30,8 @@ jax.config.update("jax_default_matmul_precision", "float32")
 # The files that take longest on the 2-core CPU, longest first (measured with `--durations`). `make test` hands
 # each file to one of two workers in collection order (`--dist loadfile --no-loadscope-reorder`): starting
 # with these keeps one worker from running a long MuJoCo file alone at the end.
-LONGEST_FIRST = ("test_envs.py", "test_sweep.py", "test_train.py", "test_mujoco_smoke.py", "test_clip.py",
-                 "test_bench.py", "test_faults.py", "test_switches.py", "test_evaluate.py")  # fmt: skip
+LONGEST_FIRST = ("test_envs.py", "test_faults.py", "test_mujoco_smoke.py", "test_train.py", "test_sweep.py",
+                 "test_bench.py", "test_clip.py", "test_report.py", "test_evaluate.py", "test_switches.py")  # fmt: skip
 
 
 def pytest_collection_modifyitems(items):
