@@ -3,7 +3,7 @@
 
   python benchmarks/learning_vs_brax.py --task halfcheetah --out DIR [--steps 1e7] [--seeds 3] [--num-evals 11]
       [--trainers ours,brax] [--deadline SECONDS] [--envs 2048 --unroll 20 --batch 512 --minibatches 32 --epochs 4]
-      [--eval-envs 128 --eval-steps 1000] [--entropy-cost 1e-2] [--force]
+      [--eval-envs 128 --eval-steps 1000] [--entropy-cost 1e-2] [--ours-kl-threshold X] [--ours-init-std S] [--force]
 
 Both trainers run Brax's massively parallel configuration (`bench.BraxConfig`): `--envs` envs, unroll
 `--unroll`, `--batch` trajectories x `--minibatches` minibatches, `--epochs` updates per batch, GAE
@@ -24,7 +24,11 @@ scaling.
     paper's: clip epsilon 0.2, the KL gate (actor step skipped above 1.5 x 0.01), no entropy bonus, MC-return
     critic targets, the time feature and a true terminal at step 1000, actions clipped to the control range
     by the env, MJX's line search in chunks and the start pool (the defaults; same physics). All seeds are
-    one `vmap`ped program, compiled ahead (its compile timed apart).
+    one `vmap`ped program, compiled ahead (its compile timed apart). Two switches make ours an A/B of one
+    paper choice each: `--ours-kl-threshold 1e9` (no KL gate) and `--ours-init-std S` (the policy's std starts at
+    S instead of softplus(0) = 0.693; each point records the mean `policy_std`). The initial std sets the
+    control cost of exploring: on ant, clip(N(0, 0.693^2)) costs 1.45 per step against a healthy reward of 1, so
+    being alive is a loss and ending an episode early pays; Brax's tanh(N(0, 0.694^2)) costs 1.07.
 
 Evaluation, the same for both: the deterministic policy on `--eval-envs` envs for `--eval-steps` steps, each
 env's first episode (Brax: its `Evaluator` through `progress_fn`, `deterministic_eval=True`; ours:
@@ -64,6 +68,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
@@ -98,6 +103,7 @@ class Plan:
     entropy_cost: float
     backend: str = "mjx"
     kl_threshold: float = 1.5 * 0.01  # ours: the KL gate (the paper's PPO; a large value turns it off)
+    init_std: float | None = None  # ours: the policy's initial std (None: the paper's softplus(0) = 0.693)
 
     @property
     def chunks(self) -> int:
@@ -122,6 +128,8 @@ class Plan:
 
 def check_plan(plan: Plan, trainers: tuple[str, ...]) -> None:
     """Clear errors for what the trainers cannot run (the probe task is ours only: a quick check of the script)."""
+    if plan.init_std is not None and not (math.isfinite(plan.init_std) and plan.init_std > 0):
+        raise ValueError(f"--ours-init-std must be a finite number > 0, got {plan.init_std}")
     if plan.task not in envs.TASKS:
         raise ValueError(f"--task {plan.task!r} is not a task; allowed: {', '.join(envs.MUJOCO_TASKS)}")
     if "brax" in trainers and plan.task not in envs.MUJOCO_TASKS:
@@ -205,6 +213,7 @@ def configuration_notes(plan: Plan) -> dict[str, Any]:
         "brax": {**brax_options(plan, 0), "seed": "per run", "relies_on_defaults": BRAX_DEFAULTS},
         "ours": {"static": "StaticConfig(num_envs, rollout_length=steps_per_iteration / num_envs, num_minibatches, "
                  "epochs=updates_per_batch)", "hparams": {**OURS_HPARAMS, "kl_threshold": plan.kl_threshold},
+                 "init_std": plan.init_std or "softplus(0) = 0.693 (the paper's)",
                  "paper_choices": "clip epsilon 0.2, KL gate (kl_threshold; the paper's PPO: 1.5 x 0.01), no entropy "
                  "bonus, MC-return critic target, time feature, terminal at 1000, actions clipped to [-1, 1], "
                  "chunked line search and start pool (defaults)"},  # fmt: skip
@@ -301,6 +310,15 @@ def ours_static(plan: Plan) -> cfg.StaticConfig:
                             num_minibatches=s.num_minibatches, epochs=s.updates_per_batch, hidden_sizes=HIDDEN)  # fmt: skip
 
 
+def with_initial_std(actor_params: dict, std: float) -> dict:
+    """The actor's parameters with every std `softplus(rho)` (policy and aux head) set to `std`."""
+    rho = float(np.log(np.expm1(std)))  # softplus^-1
+    params = dict(actor_params["params"])
+    for name in ("rho", "aux_rho"):
+        params[name] = jnp.full_like(params[name], rho)
+    return {**actor_params, "params": params}
+
+
 def run_ours(plan: Plan, on_point: Callable[[dict], None], on_info: Callable[..., None],
              deadline_at: float) -> dict[str, Any]:  # fmt: skip
     """All seeds of ours in one vmapped program: init, then chunks of iterations with an evaluation after each."""
@@ -337,7 +355,10 @@ def run_ours(plan: Plan, on_point: Callable[[dict], None], on_info: Callable[...
     init_c, chunk_c, evaluate_c = (compiled[k][0] for k in ("init", "chunk", "evaluate"))
 
     run_start = time.perf_counter()
-    state = jax.block_until_ready(init_c(hp, key_train))
+    state = init_c(hp, key_train)
+    if plan.init_std is not None:
+        state = state.replace(actor_params=with_initial_std(state.actor_params, plan.init_std))
+    state = jax.block_until_ready(state)
     train_s, eval_total_s, chunk_s, eval_s = 0.0, 0.0, [], []
     stopped, train_return = None, [None] * len(plan.seeds)
     gate = {"actor_skip_fraction": [None] * len(plan.seeds), "approx_kl": [None] * len(plan.seeds)}
@@ -347,6 +368,7 @@ def run_ours(plan: Plan, on_point: Callable[[dict], None], on_info: Callable[...
         t = time.perf_counter()
         keys = jax.vmap(jax.random.fold_in, (0, None))(key_eval, index)
         metrics = jax.device_get(evaluate_c(state, keys))
+        policy_std = np.asarray(jax.nn.softplus(state.actor_params["params"]["rho"])).mean(axis=-1)
         eval_s.append(time.perf_counter() - t)
         eval_total_s += eval_s[-1]
         now = time.perf_counter()
@@ -356,6 +378,7 @@ def run_ours(plan: Plan, on_point: Callable[[dict], None], on_info: Callable[...
                       "episode_length": _finite(metrics["mean_length"][i]), "wall_s": now - start,
                       "run_s": now - run_start, "train_s": train_s, "eval_s": eval_s[-1],
                       "train_episode_return": train_return[i], "seeds_in_program": len(plan.seeds),
+                      "policy_std": _finite(policy_std[i]),
                       **{name: values[i] for name, values in gate.items()}})  # fmt: skip
 
     points = plan.eval_at
@@ -490,6 +513,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--entropy-cost", type=float, default=1e-2, help="Brax's entropy_cost (ours has none)")
     ap.add_argument("--ours-kl-threshold", type=float, default=1.5 * 0.01,
                     help="our KL gate (default the paper's PPO's 1.5 x 0.01; e.g. 1e9 turns it off)")
+    ap.add_argument("--ours-init-std", type=float, default=None,
+                    help="our policy's initial std (default the paper's softplus(0) = 0.693; Brax's tanh-squashed "
+                    "policy starts at 0.694 before the tanh)")
     ap.add_argument("--backend", default="mjx")
     ap.add_argument("--force", action="store_true", help="overwrite a task's earlier results in --out")
     ap.add_argument("--merge", nargs="+", type=Path, default=None, metavar="DIR",
@@ -541,7 +567,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = tuple(range(args.seed_base, args.seed_base + args.seeds)) if args.seeds >= 1 else ()
     plans = [Plan(task=task.strip(), shapes=shapes, steps=int(args.steps), seeds=seeds, num_evals=args.num_evals,
                   eval_envs=args.eval_envs, eval_steps=args.eval_steps, entropy_cost=args.entropy_cost,
-                  kl_threshold=args.ours_kl_threshold,
+                  kl_threshold=args.ours_kl_threshold, init_std=args.ours_init_std,
                   backend=args.backend) for task in args.task.split(",")]  # fmt: skip
     for plan in plans:
         check_plan(plan, trainers)

@@ -119,7 +119,8 @@ def test_learning_script_runs_ours_end_to_end_and_writes_every_file(tmp_path):
     # The whole script on the probe (ours only; Brax needs a MuJoCo task: its call is the next test).
     script = _learning_script()
     out = tmp_path / "learning"
-    assert script.main(["--task", "probe", "--trainers", "ours", "--seeds", "2", "--out", str(out), *TINY]) == 0
+    assert script.main(["--task", "probe", "--trainers", "ours", "--seeds", "2", "--out", str(out),
+                        "--ours-init-std", "0.3", *TINY]) == 0  # fmt: skip
     import json
 
     import pandas as pd
@@ -128,6 +129,9 @@ def test_learning_script_runs_ours_end_to_end_and_writes_every_file(tmp_path):
     assert report["plan"]["eval_at"] == [0, 16, 32] and report["plan"]["ours_rollout_length"] == 4
     assert [(r["seed"], r["steps"]) for r in report["records"]] == [(s, n) for n in (0, 16, 32) for s in (0, 1)]
     assert all(np.isfinite(r["return"]) and r["episode_length"] == 8 for r in report["records"])
+    # The policy starts at the std asked for (the paper's would be softplus(0) = 0.693), and each point records it.
+    assert [r["policy_std"] for r in report["records"] if r["steps"] == 0] == pytest.approx([0.3, 0.3], rel=1e-6)
+    assert all(0 < r["policy_std"] < 1 for r in report["records"])
     ours = json.loads((out / "probe-ours.json").read_text())
     assert ours["status"] == "complete" and len(ours["chunk_s"]) == 2 and ours["compile_s"] > 0
     assert ours["static"]["rollout_length"] == 4 and ours["static"]["epochs"] == 1
@@ -149,6 +153,7 @@ def test_learning_script_runs_ours_end_to_end_and_writes_every_file(tmp_path):
     (["--trainers", "ours,sac"], "--trainers"),
     (["--envs", "3"], "must be a multiple of --envs = 3"),
     (["--eval-steps", "0"], "--eval-steps must be >= 1"),
+    (["--ours-init-std", "0"], "--ours-init-std must be a finite number > 0"),
 ])  # fmt: skip
 def test_learning_script_refuses_bad_input_before_any_work(tmp_path, argv, message):
     with pytest.raises(ValueError, match=message):
