@@ -368,9 +368,9 @@ def run_ours(plan: Plan, on_point: Callable[[dict], None], on_info: Callable[...
         t = time.perf_counter()
         keys = jax.vmap(jax.random.fold_in, (0, None))(key_eval, index)
         metrics = jax.device_get(evaluate_c(state, keys))
-        policy_std = np.asarray(jax.nn.softplus(state.actor_params["params"]["rho"])).mean(axis=-1)
         eval_s.append(time.perf_counter() - t)
         eval_total_s += eval_s[-1]
+        policy_std = np.asarray(jax.nn.softplus(state.actor_params["params"]["rho"])).mean(axis=-1)
         now = time.perf_counter()
         for i, seed in enumerate(plan.seeds):
             on_point({"trainer": "ours", "seed": seed, "steps": steps, "return": _finite(metrics["mean_return"][i]),
