@@ -32,7 +32,7 @@ else
 fi
 n=$(echo "$plan" | grep -c .)
 [ "$n" -ge 1 ] || { echo "no job to run" | tee -a "$OUT/campaign.log"; exit 0; }
-export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.85 / $n, 3))")
+export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.85 / ${DEVICE_PROCS:-$n}, 3))")  # DEVICE_PROCS: all processes on the GPU when another script shares the call
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax-cache  # a warm machine's next call compiles nothing again
 pids=(); ran=()
 while read -r name args; do

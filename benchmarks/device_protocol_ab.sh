@@ -23,7 +23,7 @@ deadline=${AB_DEADLINE:-540}
 jobs=(${AB_JOBS:-ant:16:jax ant:1:jax})
 costs=(${AB_COST:-})
 n=$(( ${#jobs[@]} + ${#costs[@]} ))
-export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.85 / $n, 3))")
+export XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.85 / ${DEVICE_PROCS:-$n}, 3))")  # DEVICE_PROCS: all processes on the GPU when another script shares the call
 pids=()
 for job in "${jobs[@]}"; do
   IFS=: read -r task envs impl <<< "$job"
