@@ -7,7 +7,8 @@
 # state is at most 30 MiB raw (campaign.STATE_BUDGET), so two or three jobs' come back and one or two go in
 # again beside .whl-lean. Then, here: `bash benchmarks/campaign_ingest.sh FILES_AT`.
 #   carry [".whl-lean"] (+ ".warpa" on a fresh machine's first call, ".warpb" alone on its second)
-#   CAMPAIGN_JOBS=3 CAMPAIGN_DEADLINE=540 bash benchmarks/device_campaign.sh
+#   CAMPAIGN_JOBS=2 CAMPAIGN_DEADLINE=540 bash benchmarks/device_campaign.sh   (two 30-run programs keep an H200
+#   busy: a third adds state to carry, not speed; BENCHMARKS.md "Reproduction cost")
 # CAMPAIGN_ONLY: comma-separated job names to run instead of the plan's next ones.
 set -uo pipefail
 source benchmarks/device_env.sh
@@ -28,7 +29,7 @@ warp=""; [ -d /tmp/site/warp ] || warp="--no-warp"
 if [ -n "${CAMPAIGN_ONLY:-}" ]; then
   plan=$(for name in ${CAMPAIGN_ONLY//,/ }; do python3 -m discount_jax campaign next --count 1000 | grep "^$name "; done)
 else
-  plan=$(python3 -m discount_jax campaign next --count "${CAMPAIGN_JOBS:-3}" --in-flight "$flight" $warp)
+  plan=$(python3 -m discount_jax campaign next --count "${CAMPAIGN_JOBS:-2}" --in-flight "$flight" $warp)
 fi
 n=$(echo "$plan" | grep -c .)
 [ "$n" -ge 1 ] || { echo "no job to run" | tee -a "$OUT/campaign.log"; exit 0; }

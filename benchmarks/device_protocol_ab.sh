@@ -10,6 +10,9 @@
 # EXPERIMENT:TASK ... sweeps at the fast scale (MJX's JAX implementation) run beside them for their stage timings
 # (stages/*.json), packed without their checkpoints (too large) as $OUT/cost.tar.xz; resumed on a warm machine.
 # With .warpa/.warpb carried (benchmarks/warp_wheel.sh) the pieces are stashed; AB_WARP=1 installs warp.
+# AB_CODE: a tar.xz of the package and this A/B's script at the commit a restored run began with (a checkpoint
+# resumes only into the train state of the code that wrote it), made here and carried:
+#   git archive COMMIT discount_jax benchmarks/protocol_ab.py | xz > .ab-code.tar.xz   (AB_CODE=.ab-code.tar.xz)
 set -uo pipefail
 source benchmarks/device_env.sh
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$OUT/gpu.csv" 2>/dev/null
@@ -19,6 +22,12 @@ if [ -n "${AB_RESTORE:-}" ] && [ ! -d /tmp/ab ]; then
   mkdir -p /tmp/ab && cat "$AB_RESTORE"* | tar -xJ -C /tmp/ab && echo "restored /tmp/ab from $AB_RESTORE" | tee -a "$OUT/ab.log"
 fi
 mkdir -p /tmp/ab/logs
+script=benchmarks/protocol_ab.py
+if [ -n "${AB_CODE:-}" ]; then
+  rm -rf /tmp/ab-code && mkdir -p /tmp/ab-code && tar -xJf "$AB_CODE" -C /tmp/ab-code || exit 1
+  script=/tmp/ab-code/benchmarks/protocol_ab.py
+  echo "the A/B runs the code of $AB_CODE" | tee -a "$OUT/ab.log"
+fi
 deadline=${AB_DEADLINE:-540}
 jobs=(${AB_JOBS:-ant:16:jax ant:1:jax})
 costs=(${AB_COST:-})
@@ -28,7 +37,8 @@ pids=()
 for job in "${jobs[@]}"; do
   IFS=: read -r task envs impl <<< "$job"
   chunk=5; [ "$envs" -gt 1 ] && chunk=25
-  ( timeout --signal=TERM --kill-after=30 $((deadline - SECONDS)) python3 benchmarks/protocol_ab.py run --task "$task" \
+  ( [ -n "${AB_CODE:-}" ] && export PYTHONPATH=/tmp/site:/tmp/ab-code
+    timeout --signal=TERM --kill-after=30 $((deadline - SECONDS)) python3 "$script" run --task "$task" \
       --envs "$envs" --mjx-impl "$impl" --seeds "${AB_SEEDS:-30}" --steps "${AB_STEPS:-307200}" --chunk "$chunk" \
       --out "/tmp/ab/$task-$impl" --resume >> "/tmp/ab/logs/$task-$impl-E$envs.log" 2>&1
     echo "$job: exit $? at $SECONDS s" | tee -a "$OUT/ab.log" ) &
