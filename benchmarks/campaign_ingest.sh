@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Here, after a device call of benchmarks/device_campaign.sh: each job's sweep directory brought back (FILES_AT/
 # NAME.tar.xz.*) is committed stage by stage under reproduction/ (`discount-jax campaign ingest`), the report
-# is made again, and a job not yet done keeps its pieces, with its checkpoint, in reproduction/in-flight/ (committed:
+# and the plan's table (reproduction/campaign/STATUS.md) are made again, and a job not yet done keeps its pieces, with its checkpoint, in reproduction/in-flight/ (committed:
 # the next call's working tree carries them to any machine, in this session or a later one; removed once the job is
 # done). Prints what to commit.
 #   bash benchmarks/campaign_ingest.sh FILES_AT [COMMIT]
@@ -25,5 +25,10 @@ for first in "$from"/*.tar.xz.aa; do
   fi
 done
 $cli report reproduction --out reproduction --force
+{ echo "# The campaign's plan and state"; echo
+  echo "Made by \`discount-jax campaign status\` at commit \`$commit\` on $(date -u +%F). A job's measured minutes are"
+  echo "the wall time of the calls it ran in, beside the other jobs of each call; BENCHMARKS.md \"Reproduction cost\"."
+  echo; echo '```'; $cli campaign status; echo '```'; } > reproduction/campaign/STATUS.md.tmp
+mv reproduction/campaign/STATUS.md.tmp reproduction/campaign/STATUS.md
 du -sh reproduction/in-flight
 git status --short reproduction

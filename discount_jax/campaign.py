@@ -63,6 +63,7 @@ FIRST_TASKS = ("ant", "halfcheetah")  # every claim on these two before the othe
 GPU_IMPL = {"halfcheetah": "warp", "hopper": "warp"}
 THINNED_POINTS = 100
 COSTS = "campaign/costs.csv"  # measured per-step and per-iteration times, relative to the reproduction root
+IN_FLIGHT = "in-flight"  # an unfinished job's state brought back from the GPU: NAME.tar.xz.aa, .ab, ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -240,9 +241,11 @@ def cost_rates(costs: pd.DataFrame, impl: str) -> dict:
 
 
 def job_state(root: Path, job: Job) -> dict:
-    """What is committed of `job` under `root`: each stage done or not, its measured times and commit."""
+    """What is committed of `job` under `root`: each stage done or not, its measured times and commit, and
+    whether an unfinished stage's state waits in `IN_FLIGHT`."""
     where = Path(root) / job.path
-    state = {"done": (where / "results.csv.gz").is_file()}
+    state = {"done": (where / "results.csv.gz").is_file(),
+             "in_flight": (Path(root) / IN_FLIGHT / f"{job.name}.tar.xz.aa").is_file()}
     for stage in STAGES:
         timing = where / "stages" / f"{job.task}-{stage}.json"
         state[stage] = json.loads(timing.read_text()) if timing.is_file() else None
@@ -277,7 +280,7 @@ def plan_table(root: Path, planned: Sequence[Job] | None = None) -> pd.DataFrame
                 part=",".join(map(str, job.configs)) or "all", claims=",".join(job.claims), stage=stage, runs=runs, iterations=iterations, impl=job.impl,
                 est_gpu_min=None if est is None else round(est / 60 + 1.5, 1),  # + a compile
                 measured_gpu_min=None if measured is None else round(measured, 1),
-                state=("done" if timing else "to do"), commit=(timing or {}).get("commit", ""),
+                state=("done" if timing else "to do"), in_flight=state["in_flight"], commit=(timing or {}).get("commit", ""),
             ))  # fmt: skip
     return pd.DataFrame(rows)
 
@@ -321,6 +324,8 @@ def job_table(table: pd.DataFrame) -> pd.DataFrame:
         by = group.set_index("stage")
         state = "done" if (by.state == "done").all() else ("search done" if by.state.get("search") == "done"
                                                              else "to do")  # fmt: skip
+        if state != "done" and by.in_flight.any():
+            state += ", in flight"  # its checkpoint is in IN_FLIGHT: the next call resumes it
         rows.append(dict(order=order, scale=scale, experiment=experiment, task=task, part=part, claims=by.claims.iloc[0],
                          impl=by.impl.iloc[0], runs="/".join(str(r) for r in by.runs),
                          est_gpu_min=by.est_gpu_min.sum(min_count=1), measured_gpu_min=by.measured_gpu_min.sum(min_count=1),

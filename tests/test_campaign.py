@@ -132,3 +132,12 @@ def test_campaign_status_prints_every_job_and_next_the_sweeps_to_run(tmp_path, c
     first = expected[0].sweep_args()
     assert first[:8] == ["sweep", "td-ex-0.99", "--scale", "fast", "--tasks", "ant", "--start-pool", "0"]
     assert first[8] == "--configs" and first[9] == ",".join(map(str, expected[0].configs))  # td-ex-0.99 on ant in parts
+
+
+def test_a_job_whose_state_waits_in_flight_says_so_until_it_is_done(tmp_path):
+    first, second = campaign.jobs()[:2]
+    (tmp_path / campaign.IN_FLIGHT).mkdir()
+    (tmp_path / campaign.IN_FLIGHT / f"{first.name}.tar.xz.aa").write_bytes(b"x")
+    (tmp_path / campaign.IN_FLIGHT / f"{second.name}.tar.xz.ab").write_bytes(b"x")  # not a pack's first piece
+    states = campaign.job_table(campaign.plan_table(tmp_path, [first, second])).state.tolist()
+    assert states == ["to do, in flight", "to do"]
