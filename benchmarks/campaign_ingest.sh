@@ -27,7 +27,7 @@ done
 $cli report reproduction --out reproduction --force
 { echo "# The campaign's plan and state"; echo
   echo "Made by \`discount-jax campaign status\` at commit \`$commit\` on $(date -u +%F). A job's measured minutes are"
-  echo "the wall time of the calls it ran in, beside the other jobs of each call; BENCHMARKS.md \"Reproduction cost\"."
+  echo "its share of the GPU: each call's time over the programs that shared it (\`campaign.gpu_seconds\`)."
   echo; echo '```'; $cli campaign status; echo '```'; } > reproduction/campaign/STATUS.md.tmp
 mv reproduction/campaign/STATUS.md.tmp reproduction/campaign/STATUS.md
 du -sh reproduction/in-flight

@@ -52,7 +52,9 @@ done <<< "$plan"
 wait "${pids[@]}"
 nvidia-smi --query-gpu=memory.used --format=csv >> "$OUT/gpu.csv" 2>/dev/null
 for name in "${ran[@]}"; do
-  dir="$work/$name"
+  dir="$work/$name"  # its new call records: how many programs shared the GPU in this call (the cost accounting)
+  python3 -c "import sys; from discount_jax import campaign; campaign.mark_programs(sys.argv[1], int(sys.argv[2]))" \
+    "$dir" "${DEVICE_PROCS:-$n}"
   cp "$work/logs/$name.log" "$dir/call.log" 2>/dev/null
   bash benchmarks/pack_state.sh "$dir" "$OUT/$name.tar.xz" | tee -a "$OUT/campaign.log"
 done

@@ -240,6 +240,28 @@ def cost_rates(costs: pd.DataFrame, impl: str) -> dict:
     return rates
 
 
+def mark_programs(sweep_dir: Path, programs: int) -> None:
+    """Marks every call record of `sweep_dir`'s stages not yet marked (finished stages' timings and unfinished
+    ones' `calls.json`) with `programs`: how many programs shared the device in the call that just ended.  The
+    device script marks each job's records once its call ends, so every record tells its own call's share."""
+    sweep_dir = Path(sweep_dir)
+    for path in [*sweep_dir.glob("stages/*.json"), *sweep_dir.glob("checkpoints/*/calls.json")]:
+        record = json.loads(path.read_text())
+        unmarked = [call for call in record.get("calls", []) if "programs" not in call]
+        for call in unmarked:
+            call["programs"] = programs
+        if unmarked:
+            results.atomic_write_json(path, record)
+
+
+def gpu_seconds(timing: dict) -> float:
+    """A stage's share of the device: each call's compile and run time over the programs that shared the device
+    in it (`mark_programs`; a call without that record counts whole), summed over the calls."""
+    calls = timing.get("calls") or [{"compile_s": timing.get("total_compile_s", timing.get("compile_s", 0.0)),
+                                      "run_s": timing.get("total_run_s", timing.get("run_s", 0.0))}]  # fmt: skip
+    return sum((call["compile_s"] + call["run_s"]) / call.get("programs", 1) for call in calls)
+
+
 def job_state(root: Path, job: Job) -> dict:
     """What is committed of `job` under `root`: each stage done or not, its measured times and commit, and
     whether an unfinished stage's state waits in `IN_FLIGHT`."""
@@ -271,10 +293,7 @@ def plan_table(root: Path, planned: Sequence[Job] | None = None) -> pd.DataFrame
         for stage, (runs, iterations, steps, n_max, h_max) in _stage_runs(job).items():
             est = stage_seconds(rates[job.impl], job.task, runs, n_max, scale)
             timing = state[stage]
-            measured = None
-            if timing:
-                measured = (timing.get("total_run_s", timing.get("run_s", 0.0)) +
-                            timing.get("total_compile_s", timing.get("compile_s", 0.0))) / 60  # fmt: skip
+            measured = None if timing is None else gpu_seconds(timing) / 60
             rows.append(dict(
                 order=order, scale=job.scale, experiment=job.experiment, task=job.task,
                 part=",".join(map(str, job.configs)) or "all", claims=",".join(job.claims), stage=stage, runs=runs, iterations=iterations, impl=job.impl,

@@ -6,7 +6,7 @@ import json
 import pandas as pd
 import pytest
 
-from discount_jax import campaign, cli, experiment as E, plan, runner, sweep
+from discount_jax import campaign, cli, experiment as E, plan, results, runner, sweep
 from test_sweep import EXPERIMENT_FILE, SCALE  # noqa: F401 - the probe experiment and its tiny scale
 
 
@@ -141,3 +141,25 @@ def test_a_job_whose_state_waits_in_flight_says_so_until_it_is_done(tmp_path):
     (tmp_path / campaign.IN_FLIGHT / f"{second.name}.tar.xz.ab").write_bytes(b"x")  # not a pack's first piece
     states = campaign.job_table(campaign.plan_table(tmp_path, [first, second])).state.tolist()
     assert states == ["to do, in flight", "to do"]
+
+
+def test_a_stage_costs_each_calls_time_over_the_programs_that_shared_the_device_in_it(tmp_path):
+    sweep = tmp_path / "sweep"
+    (sweep / "stages").mkdir(parents=True)
+    (sweep / "checkpoints" / "ant-final").mkdir(parents=True)
+    search = {"calls": [{"compile_s": 50.0, "run_s": 350.0}, {"compile_s": 10.0, "run_s": 290.0}]}
+    results.atomic_write_json(sweep / "stages" / "ant-search.json", search)
+    results.atomic_write_json(sweep / "checkpoints" / "ant-final" / "calls.json", {"calls": [{"compile_s": 0.0, "run_s": 60.0}]})
+    assert campaign.gpu_seconds(search) == 700.0  # unmarked: whole
+    campaign.mark_programs(sweep, 2)
+    search = json.loads((sweep / "stages" / "ant-search.json").read_text())
+    assert campaign.gpu_seconds(search) == 350.0
+    search["calls"].append({"compile_s": 30.0, "run_s": 270.0})  # a later call, beside two others
+    results.atomic_write_json(sweep / "stages" / "ant-search.json", search)
+    campaign.mark_programs(sweep, 3)
+    marked = json.loads((sweep / "stages" / "ant-search.json").read_text())["calls"]
+    assert [c["programs"] for c in marked] == [2, 2, 3]  # an earlier call keeps its own share
+    assert campaign.gpu_seconds({"calls": marked}) == 450.0
+    final = json.loads((sweep / "checkpoints" / "ant-final" / "calls.json").read_text())
+    assert final["calls"][0]["programs"] == 2  # marked by the call it was made in
+    assert campaign.gpu_seconds({"total_compile_s": 5.0, "total_run_s": 55.0}) == 60.0  # no call records
