@@ -8,7 +8,9 @@ import os
 import shutil
 import subprocess
 import sys
+import tarfile
 import textwrap
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -16,6 +18,7 @@ import pandas as pd
 import pytest
 
 import discount_jax as dj
+import resume_probe
 from discount_jax import checkpoints, cli, envs, experiment as E, merge, plan, programs, resume, runner, selection, sweep
 
 EXPERIMENT_FILE = textwrap.dedent(
@@ -228,6 +231,25 @@ def test_a_resume_says_what_it_reuses_and_where_it_continues(full_sweep, tmp_pat
     assert f"probe-search: done, read from {out / 'stages' / 'probe-search.csv'}" in said
     assert "probe-final: resuming at chunk 3 of 4 (its checkpoint after chunk 2)" in said
     assert checkpoints.describe_progress(tmp_path / "none") == f"nothing finished or checkpointed yet in {tmp_path / 'none'}"
+
+
+def test_a_sweep_checkpointed_by_an_earlier_version_resumes_to_the_results_that_version_gave(tmp_path, capsys):
+    # A probe sweep with a start pool, the flip and both TD-Ex branch modes, stopped after the final stage's
+    # first chunk by the code of before `EnvState` held `EnvParams` and a `resets.Pool` (`resume_probe`): its
+    # identity is this version's, its checkpoint restores leaf for leaf, and the resumed sweep ends at the
+    # results that code gave uninterrupted (to the rounding of another host's code generation).
+    with tarfile.open(Path(__file__).parent / "data" / "resume-probe.tar.xz") as archive:
+        archive.extractall(tmp_path, filter="data")
+    out = tmp_path / "sweep"
+    sweep.run_sweep(resume_probe.EXPERIMENT, "tiny", out, scale=resume_probe.SCALE, progress=False, plot=False,
+                    resume=True)  # fmt: skip
+    assert "probe-final: resuming at chunk 2 of 4 (its checkpoint after chunk 1)" in capsys.readouterr().out
+    resumed = pd.read_csv(out / "results.csv")
+    then = pd.read_csv(Path(__file__).parent / "data" / "resume-probe-results.csv")
+    floats = [c for c in then.columns if then[c].dtype == np.float64 and c not in ("lr_actor", "critic_lr_ratio")]
+    pd.testing.assert_frame_equal(resumed.drop(columns=floats), then.drop(columns=floats), check_exact=True)
+    np.testing.assert_allclose(resumed[floats], then[floats], rtol=1e-5, atol=1e-6)
+    assert (then.stage == "final").sum() == 6 * 4 and then.episodes_completed.max() > 0
 
 
 def test_sharded_over_four_host_devices_equals_one_device(full_sweep, experiment_file, tmp_path):
