@@ -153,9 +153,16 @@ def _keys(runs: int, seed: int = 0) -> jax.Array:
 
 
 def runs_chunked_linesearch(task: envs.Task) -> bool:
-    """Whether `task`'s line search runs in chunks (else it is MJX's own loop: chunks off, or a cap <= chunk)."""
+    """Whether `task`'s line search runs in chunks: chunks on and a cap above one chunk
+    (`linesearch.chunked_linesearch` keeps MJX's own loop for a cap that fits in one)."""
     chunk = task.linesearch_chunk
-    return bool(chunk) and linesearch.runs_in_chunks(int(task.brax_env.sys.opt.ls_iterations), chunk)
+    return bool(chunk) and int(task.brax_env.sys.opt.ls_iterations) > chunk
+
+
+def per_world_map(env: envs.Env, fn: Callable, tree: Any) -> Any:
+    """`jax.tree.map(fn, tree)` for a tree of env states, leaving warp's shared fields (the task's
+    `per_world` / `with_shared`) as they are: how the programs slice their start states per R."""
+    return env.task.with_shared(jax.tree.map(fn, env.task.per_world(tree)), tree)
 
 
 class TaskPrograms:
@@ -181,7 +188,7 @@ class TaskPrograms:
         self.train_state = jax.jit(jax.vmap(self.trainer.init))(self.hp, keys)
         # The stepping programs start from the trainer's start states (one env per run): one compile
         # of a reset instead of three.
-        self.env_state = self.env.map_per_world(lambda x: x[:, 0], self.train_state.env_state)
+        self.env_state = per_world_map(self.env, lambda x: x[:, 0], self.train_state.env_state)
         self.sim = self.env_state.sim
         # The update phase runs on a batch of the paper's shape (its values do not change the work done).
         self.batch = _synthetic_batch(jax.eval_shape(jax.vmap(self.trainer.rollout), self.train_state, self.hp)[1])
@@ -195,7 +202,7 @@ class TaskPrograms:
         `transition` adds (a''): our step without the auto-reset, which splits our env's cost over the
         raw step into the wrapper's own work and the reset's `conditional`.
         """
-        env, head = self.env, lambda tree: self.env.map_per_world(lambda x: x[:runs], tree)  # noqa: E731
+        env, head = self.env, lambda tree: per_world_map(self.env, lambda x: x[:runs], tree)  # noqa: E731
         actions = jax.random.uniform(jax.random.PRNGKey(1), (self.steps, runs, env.action_size), minval=-1.0,
                                      maxval=1.0)  # fmt: skip
 
@@ -221,8 +228,7 @@ class TaskPrograms:
         if transition:
             programs["transition"] = (jax.jit(stepping(env.transition)).lower(env_state, actions), (env_state, actions))
         if env.start_pool:  # one refill of every env's pool, forced: what a refill costs when it comes
-            refill = lambda s: env.starts.refill(env.draw, jnp.float32(1.0), s.key, s.episode, s.pool,  # noqa: E731
-                                                 s.pool_first)  # fmt: skip
+            refill = lambda s: env.starts.refill(env.draw, jnp.float32(1.0), s.key, s.episode, s.pool)  # noqa: E731
             programs["refill"] = (jax.jit(jax.vmap(refill)).lower(env_state), (env_state,))
         if runs_chunked_linesearch(env.task):
             programs["mjx_loop"] = (jax.jit(mjx_loop).lower(sim, actions), (sim, actions))
@@ -405,8 +411,8 @@ def run_bench(preset: Preset, *, deadline_s: float = 1e9, log=print, on_update: 
         if name == "env":  # was the reset's `conditional` taken? Envs start at t = 0: t < T after T steps = reset
             out = program(*args)
             row["env_episodes_ended"] = int(jnp.sum(out.t != preset.steps))
-            if out.pool_first is not None:  # did a refill come inside the timed steps?
-                row["env_pool_refilled"] = bool(jnp.any(out.pool_first != args[0].pool_first))
+            if out.pool is not None:  # did a refill come inside the timed steps?
+                row["env_pool_refilled"] = bool(jnp.any(out.pool.first != args[0].pool.first))
         log(f"{task} R={runs} {name}: {row[f'{name}_s']:.4f} s (compile {compile_s:.1f} s)")
         if {"raw_s", "env_s", "rollout_s", "learn_s"} <= set(row) and row not in report["rows"]:
             report["rows"].append(row)

@@ -55,7 +55,7 @@ def program(env: envs.Env, runs: int, steps: int):
 
 def _refilled(state: envs.EnvState, nxt: envs.EnvState) -> jax.Array:
     """Whether this step refilled the pools (False without a pool)."""
-    return jnp.bool_(False) if state.pool_first is None else jnp.any(nxt.pool_first != state.pool_first)
+    return jnp.bool_(False) if state.pool is None else jnp.any(nxt.pool.first != state.pool.first)
 
 
 def count(env: envs.Env, runs: int, steps: int, checked: int = 8) -> dict:

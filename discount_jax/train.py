@@ -20,7 +20,7 @@ from flax import struct
 from jax import lax
 
 from discount_jax import config as cfg
-from discount_jax import losses, networks, targets
+from discount_jax import envs, losses, networks, targets
 from discount_jax.episodes import EpisodeStats
 
 
@@ -130,7 +130,7 @@ def make_trainer(static: cfg.StaticConfig) -> Trainer:
 
     def init(hp: cfg.HParams, key: jax.Array) -> TrainState:
         key_actor, key_critic, key_env, key_run = jax.random.split(key, 4)
-        env_state = batch_env_reset(jax.random.split(key_env, n_envs), hp.flip_t0)
+        env_state = batch_env_reset(jax.random.split(key_env, n_envs), envs.EnvParams.of(hp))
         normalizer = networks.Normalizer.create(env.observation_size).update(env_state.obs)
         dummy = jnp.zeros((env.observation_size,), jnp.float32)
         actor_params = networks.sync_aux_head(actor.init(key_actor, dummy))

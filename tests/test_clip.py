@@ -74,7 +74,7 @@ def _stepped(task):
     stepped with `ACTIONS[task]` and with its clip to the action range (the rows of one batched transition)."""
     # MJX's own line-search loop: the same physics as the default's chunks (test_envs), and a shorter compile.
     clipped_env = dj.make_env(task, start_pool=0, mjx_linesearch_chunk=0)
-    raw_env = dataclasses.replace(clipped_env, clip_actions=False)  # the same task, built once
+    raw_env = dataclasses.replace(clipped_env, config=clipped_env.config.replace(clip_actions=False))  # one task
     beyond = jnp.asarray(ACTIONS[task], jnp.float32)
     inside = jnp.clip(beyond, clipped_env.task.action_low, clipped_env.task.action_high)
     stepped = (clipped_env, raw_env) if task in RAW_TOO else (clipped_env,)

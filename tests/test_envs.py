@@ -10,6 +10,7 @@ from jax import lax
 import numpy as np
 import pytest
 
+import bench
 import discount_jax as dj
 from discount_jax import envs, experiment
 from discount_jax.envs import linesearch
@@ -70,7 +71,7 @@ def test_wrong_action_shapes_raise():
 
 
 def _scan_probe(env, key, n, flip_t0=None, actions=None):
-    state = env.reset(key, flip_t0)
+    state = env.reset(key, None if flip_t0 is None else envs.EnvParams(flip_t0=flip_t0))
     actions = jnp.zeros((n, env.action_size)) if actions is None else actions
 
     def step(s, a):
@@ -118,6 +119,49 @@ def test_flip_t0_can_be_traced_per_run_under_vmap():
     t, _, nxt = run(jax.random.split(jax.random.PRNGKey(5), 3), t0s)
     flipped = np.asarray(nxt.reward) == -np.asarray(nxt.raw_reward)
     np.testing.assert_array_equal(flipped, np.asarray(t) > np.asarray(t0s)[:, None])
+
+
+def test_an_env_is_its_config_its_transforms_in_order_and_its_run_parameters():
+    # The config resolved for the task; the transforms in SPEC order (no clip without clip_actions); the time
+    # feature at the index it is appended at; the env parameters taken from a run's hyper-parameters by name.
+    env = dj.make_env("probe", length=4, time_limit=9, flip_t0=5)
+    assert env.config == dj.EnvConfig(time_limit=9, start_pool=0, mjx_linesearch_chunk=None,
+                                      task_kwargs=(("length", 4),))  # fmt: skip
+    kinds = [type(tr) for tr in env.transforms]
+    assert kinds == [envs.transforms.ActionClip, envs.transforms.RewardFlip, envs.transforms.TimeLimit,
+                     envs.transforms.TimeFeature]  # fmt: skip
+    assert env.transforms[2].limit == 9 and env.transforms[3].index == 2 == env.task.observation_size
+    assert [type(tr) for tr in dj.make_env("probe", clip_actions=False).transforms][0] is envs.transforms.RewardFlip
+    assert int(env.reset(jax.random.PRNGKey(0)).params.flip_t0) == 5  # the env's default parameters
+    hp = dj.stack_hparams([dj.hparams("ppo", flip_t0=3), dj.hparams("ppo")])
+    np.testing.assert_array_equal(envs.EnvParams.of(hp).flip_t0, [3, envs.NO_FLIP])
+    with pytest.raises(ValueError, match="resolved"):
+        envs.Env(task_name="probe", task=env.task, config=dj.EnvConfig())
+
+
+def test_the_reference_branch_restarts_the_time_feature_at_its_own_index():
+    # A transform that appends after the time feature: TD-Ex's reference origin (t = 0) rewrites the time
+    # feature where it is, not the observation's last entry, which stays the other transform's.
+    @dataclasses.dataclass(frozen=True, eq=False)
+    class AppendSeven(envs.Transform):
+        def observation_size(self, size):
+            return size + 1
+
+        def observe(self, obs, t):
+            return jnp.concatenate([obs, jnp.full((1,), 7.0, obs.dtype)])
+
+    env = dj.make_env("probe", length=8)
+    object.__setattr__(env, "transforms", (*env.transforms, AppendSeven()))
+    state = env.reset(jax.random.PRNGKey(9))
+    for _ in range(3):
+        state = env.step(state, jnp.zeros(1))
+    nxt = env.step(state, jnp.zeros(1))
+    assert env.observation_size == 4 and nxt.obs.shape == (4,)
+    np.testing.assert_allclose(nxt.obs[2:], [4 / 1000, 7.0])
+    origin = env.branch_origin(state, nxt, jnp.asarray(True))
+    assert int(origin.t) == 0 and origin.pool is None
+    np.testing.assert_array_equal(origin.obs, nxt.obs.at[2].set(0.0))  # only the time feature changed
+    np.testing.assert_array_equal(env.branch_origin(state, nxt, jnp.asarray(False)).obs, state.obs)
 
 
 def test_auto_reset_is_fresh_across_episodes_and_keys():
@@ -310,7 +354,7 @@ def test_a_program_traces_brax_reset_and_step_once_whatever_their_call_sites():
 
     fast = Fast()
     fast.sys = types.SimpleNamespace(actuator_ctrlrange=np.array([[-1.0, 1.0]]))  # what `brax_action_range` reads
-    env = envs.Env(task_name="fast", task=envs.BraxTask("fast", fast), backend="mjx", time_limit=2)
+    env = envs.Env(task_name="fast", task=envs.BraxTask("fast", fast), config=dj.EnvConfig(time_limit=2, start_pool=0))
     before = fast.reset_count, fast.step_count
 
     def program(key):
@@ -454,7 +498,7 @@ def test_slicing_a_batch_of_warp_states_keeps_the_shared_contact_buffer(cheetah_
 
     def sliced_and_whole(keys):  # one program
         state = jax.vmap(env.reset)(keys)
-        two = env.map_per_world(lambda x: x[:2], state)
+        two = bench.per_world_map(env, lambda x: x[:2], state)
         step = jax.vmap(env.step)
         return state, two, step(two, actions[:2]).obs, step(state, actions).obs[:2]
 

@@ -143,11 +143,11 @@ def test_env_step_under_nested_vmap_equals_the_plain_reset_everywhere(start_pool
                 np.testing.assert_array_equal(a, b)
         ended.append(int(np.sum(np.asarray(ours.done) > 0.5)))
         if start_pool:
-            refills += int(np.any(np.asarray(ours.pool_first) != np.asarray(before.pool_first)))
-            # Every env's pool holds the starts of its episodes pool_first .. pool_first + P - 1.
+            refills += int(np.any(np.asarray(ours.pool.first) != np.asarray(before.pool.first)))
+            # Every env's pool holds the starts of its episodes pool.first .. pool.first + P - 1.
             for j in range(start_pool):
-                sims = jax.vmap(jax.vmap(lambda k, e: env.start(k, e)[0]))(ours.key, ours.pool_first + j)
-                pooled = jax.tree.map(lambda x: x[:, :, j], ours.pool[0])  # noqa: B023
+                sims = jax.vmap(jax.vmap(lambda k, e: env.start(k, e)[0]))(ours.key, ours.pool.first + j)
+                pooled = jax.tree.map(lambda x: x[:, :, j], ours.pool.starts[0])  # noqa: B023
                 for a, b in zip(jax.tree.leaves(sims), jax.tree.leaves(pooled)):
                     np.testing.assert_array_equal(a, b)
     assert ended[:5] == [7, 0, 2, 0, 15] and ended[10] == 7  # no round, one round and several
@@ -167,7 +167,7 @@ def test_an_unbatched_env_with_a_start_pool_starts_every_episode_as_without_one(
         for name in ("sim", "obs", "t", "reward", "done", "episode"):
             for x, y in zip(jax.tree.leaves(getattr(a, name)), jax.tree.leaves(getattr(b, name))):
                 np.testing.assert_array_equal(x, y)
-    assert int(a.episode) == 4 and int(a.pool_first) == 5  # refilled after episodes 2 and 4 began
+    assert int(a.episode) == 4 and int(a.pool.first) == 5  # refilled after episodes 2 and 4 began
 
 
 def test_batch_at_most_counts_every_vmap_axis_while_tracing():

@@ -1,17 +1,17 @@
 """`make_env(task, config)`: the wrapped environment of a task, built from one `EnvConfig`.
 
-The env's parts are chosen here, once: the raw task (the probe, a Brax task, or a Brax task on MuJoCo
-Warp, whose worlds share state) and the reset scheme (masked resets or a start pool), so that the env's
-`step` never branches on either.
+The raw task is chosen here, once (the probe, a Brax task, or a Brax task on MuJoCo Warp, whose worlds
+share state), and the env holds it with its resolved config, from which it takes its transforms and its
+reset scheme (masked resets or a start pool): its `step` never branches on any of them.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from discount_jax.envs import gym_terms, mjx_warp, resets
+from discount_jax.envs import gym_terms, mjx_warp
 from discount_jax.envs.config import ENV_FIELDS, EnvConfig
-from discount_jax.envs.core import Env, resolve_flip_t0
+from discount_jax.envs.core import Env, EnvParams
 from discount_jax.envs.tasks import BraxTask, ProbeTask, Task, brax_env
 
 
@@ -19,18 +19,17 @@ def make_env(task: str, config: EnvConfig | None = None, *, flip_t0: int | None 
     """The wrapped environment for `task` (SPEC §1), configured by `config` (default: `EnvConfig()`).
 
     `task` is one of the six MuJoCo tasks (Brax's environments, any Brax backend by name) or `"probe"` (a
-    pure-JAX chain, see `ProbeTask`).  `flip_t0` is the default flip step (None: no flip; `flip_step(gamma)`
-    gives the paper's); `reset` can override it with a traced per-run value.  `options` are `EnvConfig`
+    pure-JAX chain, see `ProbeTask`).  `flip_t0` is the env's default flip step (None: no flip; `flip_step(gamma)`
+    gives the paper's), its `params`; `reset` can replace them with traced per-run `EnvParams`.  `options` are `EnvConfig`
     fields, which replace the config's (`make_env("ant", start_pool=0)`), or else the task's own keywords,
     added to its `task_kwargs` (`make_env("probe", length=4)`).
     """
     config = with_options(config or EnvConfig(), options)
-    t0 = resolve_flip_t0(flip_t0)
+    params = EnvParams.create(flip_t0)
     built = config.resolved(task)
     if built.mjx_impl == "warp" and built.warp_worlds is None:
         raise ValueError("mjx_impl='warp' needs warp_worlds, the worlds stepped at once (an integer >= 1), got None")
-    return Env(task_name=task, task=raw_task(task, built), backend=built.backend, time_limit=built.time_limit,
-               default_flip_t0=t0, starts=resets.scheme(built.start_pool), clip_actions=built.clip_actions)  # fmt: skip
+    return Env(task_name=task, task=raw_task(task, built), config=built, params=params)
 
 
 def with_options(config: EnvConfig, options: dict[str, Any]) -> EnvConfig:

@@ -50,6 +50,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 from jax import lax
 from jax.custom_batching import custom_vmap
 
@@ -132,20 +133,29 @@ def masked_reset(reset: Callable[[jax.Array, jax.Array], Any]) -> Callable[[jax.
 Draw = Callable[[jax.Array, jax.Array], Any]  # `draw(episode, key)`: one env's start of episode `episode`
 
 
+@struct.dataclass
+class Pool:
+    """An env's pool: the starts of its episodes `first .. first + P - 1`, leading axis P (warp's shared
+    fields left out)."""
+
+    starts: Any
+    first: jax.Array  # int32 episode index of `starts[0]`
+
+
 @dataclasses.dataclass(frozen=True)
 class MaskedReset:
     """Each start computed where an episode ended, in packed rounds (`masked_reset`); no pool is held."""
 
     size: int = 0  # starts held per env
 
-    def initial(self, draw: Draw, key: jax.Array, episode: jax.Array) -> tuple[Any, Any]:
-        """`(pool, first)` of a fresh env: none."""
-        return None, None
+    def initial(self, draw: Draw, key: jax.Array, episode: jax.Array) -> None:
+        """The pool of a fresh env: none."""
+        return None
 
-    def next_start(self, draw: Draw, done: jax.Array, episode: jax.Array, key: jax.Array, pool: Any, first: Any,
-                   current: Any) -> tuple[Any, Any, Any]:  # fmt: skip
-        """`(start, pool, first)`: `draw(episode, key)` where `done`, `current` elsewhere; the pool unchanged."""
-        return masked_reset(draw)(done, episode, key, current), pool, first
+    def next_start(self, draw: Draw, done: jax.Array, episode: jax.Array, key: jax.Array, pool: None,
+                   current: Any) -> tuple[Any, None]:  # fmt: skip
+        """`(start, pool)`: `draw(episode, key)` where `done`, `current` elsewhere; no pool."""
+        return masked_reset(draw)(done, episode, key, current), pool
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,31 +164,30 @@ class StartPool:
 
     size: int
 
-    def initial(self, draw: Draw, key: jax.Array, episode: jax.Array) -> tuple[Any, jax.Array]:
-        """`(pool, first)` of an env in episode `episode`: the starts of the `size` episodes after it."""
-        return next_starts(draw, self.size, key, episode), episode + 1
+    def initial(self, draw: Draw, key: jax.Array, episode: jax.Array) -> Pool:
+        """The pool of an env in episode `episode`: the starts of the `size` episodes after it."""
+        return Pool(next_starts(draw, self.size, key, episode), episode + 1)
 
-    def next_start(self, draw: Draw, done: jax.Array, episode: jax.Array, key: jax.Array, pool: Any,
-                   first: jax.Array, current: Any) -> tuple[Any, Any, jax.Array]:  # fmt: skip
-        """`(start, pool, first)`: the pool's start of `episode` where `done` (a plain select: no branch, no
+    def next_start(self, draw: Draw, done: jax.Array, episode: jax.Array, key: jax.Array, pool: Pool,
+                   current: Any) -> tuple[Any, Pool]:  # fmt: skip
+        """`(start, pool)`: the pool's start of `episode` where `done` (a plain select: no branch, no
         read-back), `current` elsewhere; the pool refilled before it runs dry, since the next episode's start
         must be in it at every step."""
-        index = jnp.clip(episode - first, 0, self.size - 1)
+        index = jnp.clip(episode - pool.first, 0, self.size - 1)
 
         def take(pooled: jax.Array, now: Any) -> jax.Array:
             ended = jnp.broadcast_to(done > 0.5, jnp.shape(now))
             return lax.select(ended, pooled[index], jnp.asarray(now, pooled.dtype))
 
-        start = jax.tree.map(take, pool, current)
-        need = (episode + 1 - first >= self.size).astype(jnp.float32)
-        pool, first = self.refill(draw, need, key, episode, pool, first)
-        return start, pool, first
+        start = jax.tree.map(take, pool.starts, current)
+        need = (episode + 1 - pool.first >= self.size).astype(jnp.float32)
+        return start, self.refill(draw, need, key, episode, pool)
 
-    def refill(self, draw: Draw, need: jax.Array, key: jax.Array, episode: jax.Array, pool: Any,
-               first: jax.Array) -> tuple[Any, jax.Array]:  # fmt: skip
-        """`(pool, first)`: every env's pool refilled with its next `size` starts where any env of the batch
-        `need`s it, unchanged otherwise (`refill_pools`)."""
-        return refill_pools(draw, self.size)(need, key, episode, pool, first)
+    def refill(self, draw: Draw, need: jax.Array, key: jax.Array, episode: jax.Array, pool: Pool) -> Pool:
+        """The pool refilled with its next `size` starts where any env of the batch `need`s it, unchanged
+        otherwise (`refill_pools`)."""
+        starts, first = refill_pools(draw, self.size)(need, key, episode, pool.starts, pool.first)
+        return Pool(starts, first)
 
 
 def scheme(start_pool: int) -> MaskedReset | StartPool:
