@@ -552,9 +552,10 @@ def merged_programs(scale_name: str) -> list[dict[str, Any]]:
                     by_selection.setdefault(key, {})[name] = plan
                 parts = [merge.merge_plans(g)[0] for g in by_selection.values()]
                 runs = sum(len(part.runs) for part in parts)
-                static = dataclasses.replace(parts[0].static, flip=any(part.static.flip for part in parts))
-                programs.append({"program": merge.program_name(task, stage, static), "task": task, "stage": stage,
-                                 "runs": runs, "n_max": static.n_max, "experiments": sorted(group)})  # fmt: skip
+                static, flipped = parts[0].static, any(merge.flips(part.hparams) for part in parts)
+                programs.append({"program": merge.program_name(task, stage, static, flipped), "task": task,
+                                 "stage": stage, "runs": runs, "n_max": static.n_max,
+                                 "experiments": sorted(group)})  # fmt: skip
     return programs
 
 

@@ -83,7 +83,6 @@ def resolve_run(
     hp = cfg.hparams(algorithm, **hp_kw)
     static_kw.setdefault("h_max", variants.fhtd_heads(variants.variant(algorithm), int(hp.horizon), int(hp.fhtd_param)))
     static_kw.setdefault("n_max", int(hp.n_extra))  # 0 unless the row takes extra transitions
-    static_kw.setdefault("flip", hp_kw.get("flip_t0") is not None)
     seed_list = resolve_seeds(seeds)
     env = envs.EnvConfig(**{k: static_kw.pop(k) for k in envs.ENV_FIELDS if k in static_kw})
     if env.mjx_impl == "warp":
@@ -107,7 +106,7 @@ def run(
     `options` are static options (`rollout_length`, `num_envs`, `h_max`, ... of
     `StaticConfig`), the env's fields flat (`start_pool`, `mjx_impl`, ... of `envs.EnvConfig`, a
     convenience: they make the `StaticConfig`'s `env`) or hyper-parameters (`gamma_critic`, `horizon`,
-    ... of `hparams`).  `h_max`/`n_max`/`flip` default to what the configuration needs.
+    ... of `hparams`).  `h_max`/`n_max` default to what the configuration needs.
     The iterations run in compiled chunks of up to `PROGRESS_CHUNK` (one
     program, the same for every chunk), so that `progress` can show a bar and
     SIGINT or SIGTERM stop the run between two polls (`interrupts`).

@@ -37,8 +37,7 @@ class StaticConfig:
 
     `h_max` is the number of FHTD heads (0: the program has no FHTD run) and
     `n_max` the number of branch successors per step (0: no PPO-TD-Ex run).
-    `flip` says whether the program's runs use the reward flip; the per-run
-    `t0` itself is a hyper-parameter.
+    The reward flip is no shape: each run's `t0` is a hyper-parameter (`envs.NO_FLIP`: no flip).
 
     On MuJoCo Warp the env must be sized for the worlds one step of the program runs at once, which
     follow from the program's shapes: `warp_runs` (the runs it vmaps over) x `num_envs` x TD-Ex's
@@ -55,7 +54,6 @@ class StaticConfig:
     hidden_sizes: tuple[int, ...] = (64, 64)
     h_max: int = 0
     n_max: int = 0
-    flip: bool = False
     episode_window: int = 100
     metric_window: int = 10
     warp_runs: int = 1  # on warp: the runs the program vmaps over (sizes its shared contact buffer)
@@ -288,9 +286,8 @@ def check_hparams(hp: HParams, static: StaticConfig | None = None) -> None:
     Each run's `critic_target`, `aux_head` and `advantage_discount` must be its
     algorithm's row of `VARIANTS` (`variants.traced_fields`), and its other values
     ones the row allows.  With `static`, also checks the bounds that the program's
-    shapes set: `1 <= horizon <= h_max` for FHTD targets, `0 <= n_extra <= n_max`
-    for runs with extra transitions, and that a flip `t0` is given only to a
-    program built with `flip=True`.
+    shapes set: `1 <= horizon <= h_max` for FHTD targets and `0 <= n_extra <= n_max`
+    for runs with extra transitions.
     """
     leaves = {name: np.asarray(getattr(hp, name)) for name in HPARAM_FIELDS}
     if any(isinstance(v, jax.core.Tracer) for v in leaves.values()):
@@ -331,8 +328,6 @@ def check_hparams(hp: HParams, static: StaticConfig | None = None) -> None:
     _bad("horizon", h, ~fhtd | (h <= static.h_max), f"<= h_max = {static.h_max} of the static config for "
          f"{_names(lambda r: r.critic_target == 'fhtd')}")  # fmt: skip
     _bad("n_extra", n, ~extra | (n <= static.n_max), f"<= n_max = {static.n_max} of the static config")
-    if not static.flip:
-        _bad("flip_t0", t0, t0 == envs.NO_FLIP, "None unless the static config has flip=True")
 
 
 def _check_row(leaves: dict[str, np.ndarray]) -> None:

@@ -8,9 +8,8 @@ successors) merge into one program, and a run two experiments share
 (the same hyper-parameters and seed; e.g. td-vs-mc's configurations are also in ppo-gamma and
 ppo-td-gamma, aux-episode-length is aux on ant) runs once.  Each run computes what it would
 compute in its own experiment's program: under `vmap` a run's values do not depend on the
-other runs (up to float reassociation between batch sizes, as for sharding).  `StaticConfig.flip`
-is not a shape: the flip step is a traced hyper-parameter and `flip` only allows one, so flipped
-and unflipped plans share a program (the merged one allows the flip if any member does).
+other runs (up to float reassociation between batch sizes, as for sharding).  The flip step is a
+traced hyper-parameter, not a shape, so flipped and unflipped plans share a program.
 """
 
 from __future__ import annotations
@@ -23,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from discount_jax import config as cfg
+from discount_jax import envs
 from discount_jax.plan import StagePlan
 
 RUN_COLUMNS = ("run", "config", "flip", "seed", "lr_actor", "critic_lr_ratio")  # a plan's `runs` columns
@@ -34,16 +34,11 @@ def run_keys(hparams: cfg.HParams, seeds: np.ndarray) -> list[bytes]:
     return [b"".join(leaf[i].tobytes() for leaf in leaves) + np.int64(seed).tobytes() for i, seed in enumerate(seeds)]
 
 
-def shapes(static: cfg.StaticConfig) -> cfg.StaticConfig:
-    """What must be equal for two plans to share a program: the static config but its `flip`."""
-    return dataclasses.replace(static, flip=False)
-
-
 def by_shapes(plans: Mapping[str, StagePlan]) -> dict[cfg.StaticConfig, dict[str, StagePlan]]:
-    """Plans grouped by their program's shapes (`shapes`), in first-seen order."""
+    """Plans grouped by their program's shapes (the static config), in first-seen order."""
     groups: dict[cfg.StaticConfig, dict[str, StagePlan]] = {}
     for name, plan in plans.items():
-        groups.setdefault(shapes(plan.static), {})[name] = plan
+        groups.setdefault(plan.static, {})[name] = plan
     return groups
 
 
@@ -55,7 +50,7 @@ def merge_plans(plans: Mapping[str, StagePlan]) -> tuple[StagePlan, dict[str, np
     """
     first = next(iter(plans.values()))
     for name, plan in plans.items():
-        if shapes(plan.static) != shapes(first.static) or (plan.task, plan.stage) != (first.task, first.stage):
+        if plan.static != first.static or (plan.task, plan.stage) != (first.task, first.stage):
             raise ValueError(
                 f"plan {name!r} ({plan.task} {plan.stage}, {plan.static}) cannot share a program with "
                 f"({first.task} {first.stage}, {first.static}): task, stage and shapes must be equal"
@@ -77,10 +72,9 @@ def merge_plans(plans: Mapping[str, StagePlan]) -> tuple[StagePlan, dict[str, np
     treedef = jax.tree.structure(first.hparams)
     stacked = [np.stack([np.asarray(leaves[name][k])[i] for name, i in sources]) for k in range(treedef.num_leaves)]
     hparams = jax.tree.unflatten(treedef, stacked)
-    static = dataclasses.replace(first.static, flip=any(plan.static.flip for plan in plans.values()))
-    cfg.check_hparams(hparams, static)
+    cfg.check_hparams(hparams, first.static)
     runs = runs.astype(first.runs.dtypes.to_dict())
-    return dataclasses.replace(first, static=static, runs=runs, hparams=hparams), members
+    return dataclasses.replace(first, runs=runs, hparams=hparams), members
 
 
 def split_table(table: pd.DataFrame, runs: pd.DataFrame, where: np.ndarray) -> pd.DataFrame:
@@ -96,6 +90,12 @@ def split_table(table: pd.DataFrame, runs: pd.DataFrame, where: np.ndarray) -> p
     return part
 
 
-def program_name(task: str, stage: str, static: cfg.StaticConfig) -> str:
-    """`TASK-STAGE-hH-nN[-flip]`: a merged program's name (stage files, checkpoints, `stop_after`)."""
-    return f"{task}-{stage}-h{static.h_max}-n{static.n_max}" + ("-flip" if static.flip else "")
+def flips(hparams: cfg.HParams) -> bool:
+    """Whether any run of `hparams` flips its reward (a `t0` other than `envs.NO_FLIP`)."""
+    return bool(np.any(np.asarray(hparams.flip_t0) != envs.NO_FLIP))
+
+
+def program_name(task: str, stage: str, static: cfg.StaticConfig, flipped: bool) -> str:
+    """`TASK-STAGE-hH-nN[-flip]`: a merged program's name (stage files, checkpoints, `stop_after`); `-flip`
+    where any of its runs flips (`flips`)."""
+    return f"{task}-{stage}-h{static.h_max}-n{static.n_max}" + ("-flip" if flipped else "")

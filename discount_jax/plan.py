@@ -43,7 +43,7 @@ def static_for(experiment: exp_mod.Experiment, scale: exp_mod.Scale, task: str) 
         h_max = max(h_max, variants.fhtd_heads(row, options.get("horizon", 1), options.get("fhtd_param", 1)))
         if row.extra_transitions:
             n_max = max(n_max, options.get("n_extra", 0))
-    return cfg.StaticConfig(task=task, h_max=h_max, n_max=n_max, flip=True in experiment.flips, **scale.static_options())
+    return cfg.StaticConfig(task=task, h_max=h_max, n_max=n_max, **scale.static_options())
 
 
 def plan_stage(

@@ -109,7 +109,8 @@ def _run_programs(experiments, scale_name, scale, out, resume, progress, stop_af
             plans = {e.name: plan_stage(e, scale, task, stage, chosen[e.name]) for e in members}
             for group in merge.by_shapes(plans).values():
                 program, where = merge.merge_plans(group)
-                name = merge.program_name(task, stage, program.static) if merged else f"{task}-{stage}"
+                flipped = merge.flips(program.hparams)
+                name = merge.program_name(task, stage, program.static, flipped) if merged else f"{task}-{stage}"
                 table, timing = stage_result(program, name, scale, out, resume=resume, progress=progress,
                                              stop_after=stop_after, deadline=deadline)  # fmt: skip
                 for e_name, plan in group.items():

@@ -19,7 +19,7 @@ def test_every_variant_runs_on_halfcheetah_in_one_program():
     # takes half again as long to compile. It keeps the default start pool.
     static = dj.StaticConfig(
         task="halfcheetah", total_steps=64, rollout_length=32, num_minibatches=2, epochs=1, h_max=4, n_max=2,
-        flip=True, env=dj.EnvConfig(mjx_linesearch_chunk=0),
+        env=dj.EnvConfig(mjx_linesearch_chunk=0),
     )  # fmt: skip
     # Every row of the variant table; the rows whose actor reads gamma_actor run the flipped task, flipped at
     # flip_step(0.9) = 29, within the run's 64 steps.

@@ -343,10 +343,11 @@ def test_merge_plans_groups_the_paper_by_shapes_and_keeps_each_shared_run_once()
     assert [sorted(g) for g in groups.values()] == [
         ["aux", "aux-episode-length", "ppo-gamma", "ppo-td-gamma", "td-vs-mc"], ["td-ex-1"]
     ]  # fmt: skip
-    merged, where = merge.merge_plans(groups[merge.shapes(plans["ppo-gamma"].static)])
+    merged, where = merge.merge_plans(groups[plans["ppo-gamma"].static])
     # td-vs-mc's 60 runs are PPO's and PPO-TD's at gamma_C = 1; aux-episode-length's are aux's on ant; and
     # aux's unflipped PPO at gamma in {0.95, ..., 0.995} (gamma_C = gamma) is ppo-gamma's PPO at that gamma_C.
-    assert len(merged.runs) == 150 + 150 + 1080 - 4 * 10 * 3 and merged.static.flip and not plans["ppo-gamma"].static.flip
+    assert len(merged.runs) == 150 + 150 + 1080 - 4 * 10 * 3 and merge.flips(merged.hparams)
+    assert not merge.flips(plans["ppo-gamma"].hparams)
     aux_ppo = (plans["aux"].runs.config == "PPO γ=0.99") & ~plans["aux"].runs.flip
     assert set(merged.runs.config[where["aux"][aux_ppo]]) == {"PPO γC=0.99"}
     mc, td = (plans["td-vs-mc"].runs.config == label for label in ("PPO γC=1", "PPO-TD γC=1"))

@@ -182,8 +182,7 @@ def test_bounds_from_the_static_config_and_inside_stacked_grids():
         dj.check_hparams(dj.hparams("ppo_fhtd", horizon=5), static)
     with pytest.raises(ValueError, match="n_extra = 3.*n_max = 2"):
         dj.check_hparams(dj.hparams("ppo_td_ex", n_extra=3), static)
-    with pytest.raises(ValueError, match="flip_t0.*flip=True"):
-        dj.check_hparams(dj.hparams("ppo", flip_t0=10), static)
+    dj.check_hparams(dj.hparams("ppo", flip_t0=10), static)  # the flip is no shape: any program takes it
     grid = dj.stack_hparams([dj.hparams("ppo"), dj.hparams("ppo_fhtd", horizon=9), dj.hparams("ppo")])
     with pytest.raises(ValueError, match=r"horizon = 9 \(grid index \[1\]\)"):
         dj.check_hparams(grid, static)

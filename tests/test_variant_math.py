@@ -44,7 +44,7 @@ K, E = 32, 2  # rollout length, envs per run: 2 x 6 episodes finish in one rollo
 FLIP_T0 = 2  # the learning reward is -r for actions taken at t > 2
 STATIC = dj.StaticConfig(
     task="probe", rollout_length=K, num_envs=E, num_minibatches=2, epochs=1, total_steps=K * E,
-    h_max=3, n_max=3, flip=True, env=dj.EnvConfig(task_kwargs=(("length", LENGTH),)),
+    h_max=3, n_max=3, env=dj.EnvConfig(task_kwargs=(("length", LENGTH),)),
 )  # fmt: skip
 PRIOR_COUNT, EPS, CLIP = 1e-4, 1e-8, 10.0  # SPEC §2 and the normaliser's initial pseudo-count (mean 0, var 1)
 
