@@ -272,7 +272,7 @@ def test_mujoco_branch_reproduces_step(cheetah_rollout):
 def test_chunked_line_search_loop_equals_mjx_loop_for_every_trip_count():
     # A toy search whose trip count differs per batch element (0 to over the cap): the chunked
     # loop must give MJX's `_while_loop_scan` result exactly, for chunks that do and do not divide the cap,
-    # or hold all of it, rolled or unrolled.
+    # or hold all of it.
     from mujoco.mjx._src import solver
 
     targets = jnp.array([0, 1, 3, 7, 8, 20], jnp.int32)
@@ -284,8 +284,8 @@ def test_chunked_line_search_loop_equals_mjx_loop_for_every_trip_count():
 
     expected = jax.jit(jax.vmap(lambda t: search(solver._while_loop_scan, t)))(targets)
     np.testing.assert_array_equal(expected[0], [0, 1, 3, 7, 8, 8])  # capped at 8 iterations
-    for chunk, unroll in ((1, False), (3, False), (3, True), (8, True), (50, False), (50, True)):
-        loop = lambda c, b, v, n: linesearch.chunked_while_loop_scan(c, b, v, n, chunk, unroll)  # noqa: E731
+    for chunk in (1, 3, 8, 50):
+        loop = lambda c, b, v, n: linesearch.chunked_while_loop_scan(c, b, v, n, chunk)  # noqa: E731
         got = jax.jit(jax.vmap(lambda t: search(loop, t)))(targets)
         for g, e in zip(got, expected):
             np.testing.assert_array_equal(g, e)
@@ -293,18 +293,18 @@ def test_chunked_line_search_loop_equals_mjx_loop_for_every_trip_count():
 
 def test_chunked_line_search_keeps_mjx_loop_where_the_cap_fits_in_one_chunk():
     # Ant's and humanoid's cap of 4 with chunks of 8: MJX's loop (no `while`, nothing to skip at a large
-    # batch); a cap above the chunk gets the `while` over chunks; `single_chunk_while` keeps it for any cap.
+    # batch); a cap above the chunk gets the `while` over chunks.
     from mujoco.mjx._src import solver
 
-    def has_while(cap: int, chunk: int, **kw) -> bool:
+    def has_while(cap: int, chunk: int) -> bool:
         def search(target):
             return solver._while_loop_scan(lambda v: v < target, lambda v: v + 1, jnp.zeros((), jnp.int32), cap)
 
-        with linesearch.chunked_linesearch(chunk, **kw):
+        with linesearch.chunked_linesearch(chunk):
             return "while[" in str(jax.make_jaxpr(jax.vmap(search))(jnp.arange(3)))
 
     assert not has_while(4, 8) and not has_while(8, 8) and not has_while(4, 0)
-    assert has_while(9, 8) and has_while(4, 8, single_chunk_while=True)
+    assert has_while(9, 8) and has_while(50, 8)
 
 
 # MJX's own line-search loop against the default's chunks, as one program compiled on different hosts moves: the

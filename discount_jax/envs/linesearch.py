@@ -28,13 +28,12 @@ from discount_jax.checks import check_int
 DEFAULT_CHUNK = 8  # make_env's default on the MJX tasks; 0: MJX's own loop
 
 
-def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: Any, max_iter: int, chunk: int,
-                            unroll: bool = True) -> Any:  # fmt: skip
+def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: Any, max_iter: int, chunk: int) -> Any:
     """`body` while `cond`, at most `max_iter` times, checked for the whole batch every `chunk` steps.
 
     The chunks tile `max_iter` exactly (`max_iter // chunk` chunks of `chunk`, then one of the rest),
     because under `vmap` a step past the cap would still compute `body` (its `cond` is a `select`).
-    `unroll=False` keeps each chunk a rolled `scan` (same values; slower on the GPU, kept to measure it).
+    Each chunk's `scan` is unrolled.
     """
 
     def step(carry, _):
@@ -45,7 +44,7 @@ def chunked_while_loop_scan(cond_fun: Callable, body_fun: Callable, init_val: An
 
     def chunks(carry, length: int, end: int):
         """While some env goes on and fewer than `end` steps ran: `length` more steps."""
-        run = lambda c: lax.scan(step, c, None, length=length, unroll=length if unroll else 1)[0]  # noqa: E731
+        run = lambda c: lax.scan(step, c, None, length=length, unroll=length)[0]  # noqa: E731
         return lax.while_loop(lambda c: c[1] & (c[2] < end), run, carry)
 
     carry = (init_val, cond_fun(init_val), jnp.zeros((), jnp.int32))
@@ -77,18 +76,12 @@ def resolve_chunk(chunk: int | None) -> int:
     return chunk
 
 
-def runs_in_chunks(max_iter: int, chunk: int | None) -> bool:
-    """Whether `chunked_linesearch(chunk)` runs a cap of `max_iter` in chunks (else: MJX's own loop)."""
-    return bool(chunk) and max_iter > chunk
-
-
 @contextlib.contextmanager
-def chunked_linesearch(chunk: int | None, unroll: bool = True, single_chunk_while: bool = False) -> Iterator[None]:
+def chunked_linesearch(chunk: int | None) -> Iterator[None]:
     """While tracing inside it, MJX's line search runs in chunks of `chunk` (None or 0: unchanged).
 
     A cap of at most `chunk` (ant, humanoid: 4) keeps MJX's own loop: one chunk has nothing to skip at a
-    large batch but would add the `while`'s read-back (module doc).  `single_chunk_while=True` runs that
-    cap as one chunk in a `while` too (same values, kept to measure it).  An unrolled chunk without the
+    large batch but would add the `while`'s read-back (module doc).  An unrolled chunk without the
     `while` is not offered: XLA fused it with the code around it and ant's q moved by float rounding
     (8e-8 after 12 steps, 2 envs, CPU), where a `while` or a rolled `scan` keeps the values bit for bit.
     """
@@ -102,9 +95,9 @@ def chunked_linesearch(chunk: int | None, unroll: bool = True, single_chunk_whil
     original = solver._while_loop_scan
 
     def loop(cond_fun: Callable, body_fun: Callable, init_val: Any, max_iter: int) -> Any:
-        if not (single_chunk_while or runs_in_chunks(max_iter, chunk)):
+        if max_iter <= chunk:  # one chunk: nothing to skip, MJX's own loop
             return original(cond_fun, body_fun, init_val, max_iter)
-        return chunked_while_loop_scan(cond_fun, body_fun, init_val, max_iter, chunk, unroll)
+        return chunked_while_loop_scan(cond_fun, body_fun, init_val, max_iter, chunk)
 
     solver._while_loop_scan = loop
     try:
