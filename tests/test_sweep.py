@@ -8,7 +8,9 @@ import os
 import shutil
 import subprocess
 import sys
+import tarfile
 import textwrap
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -172,6 +174,38 @@ def test_a_sweep_begun_when_tables_held_float32_noise_resumes_to_the_values_as_g
     resumed = pd.read_csv(out / "results.csv")
     assert (resumed.gamma_critic == 0.9).all() and (resumed.kl_threshold == 0.015).all()
     pd.testing.assert_frame_equal(resumed, pd.read_csv(full_out / "results.csv"), check_exact=True)
+
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+KILLED_EXPERIMENT = textwrap.dedent(
+    """
+    from discount_jax.experiment import Config, Experiment
+
+    EXPERIMENT = Experiment(name="probe-ppo", title="Probe, PPO", tasks=("probe",), tiny_tasks=("probe",),
+                            configs=(Config.of("PPO", "ppo", gamma_critic=0.9),))
+    """
+)
+
+
+def test_a_checkpoint_of_an_earlier_version_resumes_to_that_version_s_results(tmp_path, capsys):
+    # `probe-sweep-killed.tar.xz`: this experiment at SCALE, killed after the search's chunk 2 by the code as it
+    # was before the hyper-parameters were declared in one place (its checkpoint after chunk 2, its sweep.json);
+    # `-results.csv` that code's uninterrupted results. Its train state and identity must still resume there.
+    path = tmp_path / "probe_ppo.py"
+    path.write_text(KILLED_EXPERIMENT)
+    out = tmp_path / "killed"
+    out.mkdir()
+    with tarfile.open(FIXTURES / "probe-sweep-killed.tar.xz") as archive:
+        archive.extractall(out, filter="data")
+    capsys.readouterr()
+    table = sweep.run_sweeps([E.load_experiment(str(path))], "tiny", out, scale=SCALE, progress=False, plot=False,
+                             resume=True)["probe-ppo"]  # fmt: skip
+    assert "probe-search: resuming at chunk 3 of 4 (its checkpoint after chunk 2)" in capsys.readouterr().out
+    before = pd.read_csv(FIXTURES / "probe-sweep-killed-results.csv")
+    assert len(table) == len(before) == 3 * 4
+    # Its last two chunks and final stage run here, whose code generation may round differently from the machine
+    # that wrote the fixture (conftest): the same values to float32 rounding.
+    pd.testing.assert_frame_equal(pd.read_csv(out / "results.csv"), before, rtol=1e-4, atol=1e-6)
 
 
 def _tree(directory):
