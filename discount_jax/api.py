@@ -18,10 +18,7 @@ from discount_jax.train import chunk_length, make_trainer
 PROGRESS_CHUNK = 25  # iterations per compiled chunk when `run` shows its progress
 
 STATIC_FIELDS = cfg.STATIC_FIELDS + envs.ENV_FIELDS  # the env's options flat, as `make_env` takes them
-HPARAM_KWARGS = (
-    "gamma_actor", "gamma_critic", "gamma", "horizon", "fhtd_param", "n_extra", "lr_actor",
-    "critic_lr_ratio", "flip_t0", "gae_lambda", "kl_threshold", "clip_epsilon", "actor_weighting", "td_ex_branch",
-)  # fmt: skip
+HPARAM_KWARGS = cfg.HPARAM_KWARGS  # the declared hyper-parameters (`config.KNOBS`)
 
 
 def resolve_seeds(seeds: int | Sequence[int]) -> list[int]:

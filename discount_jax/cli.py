@@ -32,34 +32,65 @@ def _add_train(sub) -> None:
     p.add_argument("--total-steps", type=int, default=cfg.PAPER_STEPS,
                    help=f"env steps per seed; the default is the paper's {cfg.PAPER_STEPS:,} (977 iterations of 2048, "
                         "the first multiple >= 2e6): hours on a CPU")  # fmt: skip
-    p.add_argument("--rollout-length", type=int, default=2048)
-    p.add_argument("--num-envs", type=int, default=1)
-    p.add_argument("--num-minibatches", type=int, default=32)
-    p.add_argument("--epochs", type=int, default=10)
-    add_env_flags(p, backend=True)
-    p.add_argument("--gamma-actor", type=float, default=1.0)
-    p.add_argument("--gamma-critic", type=float, default=None, help="default 0.99 (1 for ppo_fhtd)")
-    p.add_argument("--gamma", type=float, default=None, help="objective discount (default: gamma-critic)")
-    p.add_argument("--horizon", type=int, default=1)
-    p.add_argument("--fhtd-param", type=int, default=1)
-    p.add_argument("--n-extra", type=int, default=0)
-    p.add_argument("--td-ex-branch", choices=cfg.TD_EX_BRANCHES, default="paper",
-                   help="where ppo_td_ex's successors start: paper (S_t, same t) or reference (the state after the "
-                        "main step, t = 0)")  # fmt: skip
-    p.add_argument("--actor-weighting", choices=cfg.ACTOR_WEIGHTINGS, default=None,
-                   help="the actor's per-sample weight (default: the algorithm's; dis_ppo may take any)")
-    p.add_argument("--lr-actor", type=float, default=3e-4)
-    p.add_argument("--critic-lr-ratio", type=float, default=3.0)
+    add_static_flags(p)
+    add_env_flags(p, backend=True, task=True)
+    add_hparam_flags(p)
     p.add_argument("--flip", action="store_true", help="flip rewards after t0 = flip_step(gamma)")
-    p.add_argument("--flip-t0", type=int, default=None, help="explicit flip step (implies --flip)")
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--format", choices=("csv", "parquet"), default="csv")
     p.add_argument("--force", action="store_true", help="write into an existing non-empty directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def add_env_flags(parser: argparse.ArgumentParser, *, backend: bool = False) -> None:
-    """Every env flag (train, sweep and benchmarks/bench.py), `--backend` too where the command takes one.
+def flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def add_hparam_flags(parser: argparse.ArgumentParser) -> None:
+    """A flag per hyper-parameter of `config.KNOBS`, its `dest` the keyword, its default and help the knob's."""
+    for knob in cfg.KNOBS:
+        parser.add_argument(flag(knob.name), type=knob.kind, default=knob.default, choices=knob.choices or None,
+                            help=knob.help_text)  # fmt: skip
+
+
+def add_static_flags(parser: argparse.ArgumentParser) -> None:
+    """A flag per declared size of `config.StaticConfig` (`config.SIZE_FIELDS`) that the run does not derive."""
+    for name, field in cfg.SIZE_FIELDS.items():
+        meta = field.metadata
+        if meta["derived"]:
+            continue
+        kind = _int_tuple if meta["kind"] is tuple else meta["kind"]
+        default = ",".join(map(str, field.default)) if meta["kind"] is tuple else field.default
+        parser.add_argument(flag(name), type=kind, default=field.default, help=f"{meta['help']} (default: {default})",
+                            metavar="N,..." if kind is _int_tuple else None)  # fmt: skip
+
+
+def _int_tuple(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def _task_kwargs(text: str) -> tuple[tuple[str, object], ...]:
+    """`NAME=VALUE,...` -> pairs, each value a Python literal (`length=8`)."""
+    import ast
+
+    pairs = []
+    for item in (i for i in text.split(",") if i.strip()):
+        name, sep, value = item.partition("=")
+        try:
+            pairs.append((name.strip(), ast.literal_eval(value.strip())))
+        except (ValueError, SyntaxError):
+            raise argparse.ArgumentTypeError(f"expected NAME=VALUE,... with Python literals, got {text!r}") from None
+        if not sep or not name.strip():
+            raise argparse.ArgumentTypeError(f"expected NAME=VALUE,... with Python literals, got {text!r}")
+    return tuple(pairs)
+
+
+def add_env_flags(parser: argparse.ArgumentParser, *, backend: bool = False, task: bool = False) -> None:
+    """Every env flag (train, sweep and benchmarks/bench.py), `--backend` too where the command takes one, and
+    `--time-limit` and `--task-kwargs` where it runs one task (`task`).
 
     Each flag's `dest` is the `envs.EnvConfig` field it sets and its default None, or the field's own
     default where the flag only switches it (`--mjx-impl`, `--no-clip-actions`), so that
@@ -76,6 +107,11 @@ def add_env_flags(parser: argparse.ArgumentParser, *, backend: bool = False) -> 
 
     if backend:
         parser.add_argument("--backend", default="mjx")
+    if task:
+        parser.add_argument("--time-limit", type=int, default=None, metavar="T",
+                            help=f"steps after which an episode ends (default {envs.DEFAULT_TIME_LIMIT})")  # fmt: skip
+        parser.add_argument("--task-kwargs", type=_task_kwargs, default=None, metavar="NAME=VALUE,...",
+                            help="options of the task, Python literals (the probe's length=8, a Brax task's)")  # fmt: skip
     parser.add_argument("--mjx-solver", type=solver, default=None, metavar="IT,LS",
                         help="opt-in: cap MuJoCo's solver and line-search iterations (changes the physics)")  # fmt: skip
     parser.add_argument("--mjx-linesearch-chunk", type=int, default=None, metavar="K",
@@ -116,25 +152,20 @@ def env_config_from_args(args: argparse.Namespace, base: envs.EnvConfig | None =
     return env
 
 
+def train_run(args: argparse.Namespace) -> dict:
+    """`dj.run`'s keywords from `train`'s flags: every hyper-parameter and size flag by its name, the env's."""
+    options = {name: getattr(args, name) for name in (*cfg.HPARAM_KWARGS, *cfg.SIZE_FIELDS) if hasattr(args, name)}
+    if options["flip_t0"] is None and args.flip:
+        gamma = args.gamma if args.gamma is not None else args.gamma_critic  # `hparams`' defaults
+        options["flip_t0"] = envs.flip_step(cfg.default_gamma_critic(args.algorithm) if gamma is None else gamma)
+    env = env_config_from_args(args)
+    return dict(algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options, **env.values())
+
+
 def _train(args: argparse.Namespace) -> int:
     from discount_jax import api, results
 
-    gamma_critic = args.gamma_critic
-    if gamma_critic is None:  # hparams' default, needed here for the flip step
-        gamma_critic = cfg.default_gamma_critic(args.algorithm)
-    gamma = args.gamma if args.gamma is not None else gamma_critic
-    flip_t0 = args.flip_t0
-    if flip_t0 is None and args.flip:
-        flip_t0 = envs.flip_step(gamma)
-    options = dict(
-        rollout_length=args.rollout_length, num_envs=args.num_envs, num_minibatches=args.num_minibatches,
-        epochs=args.epochs, gamma_actor=args.gamma_actor, gamma_critic=gamma_critic,
-        gamma=gamma, horizon=args.horizon, fhtd_param=args.fhtd_param, n_extra=args.n_extra,
-        lr_actor=args.lr_actor, critic_lr_ratio=args.critic_lr_ratio, flip_t0=flip_t0,
-        td_ex_branch=args.td_ex_branch, actor_weighting=args.actor_weighting,
-    )  # fmt: skip
-    env = env_config_from_args(args)
-    run = dict(algorithm=args.algorithm, seeds=args.seeds, total_steps=args.total_steps, **options, **env.values())
+    run = train_run(args)
     api.resolve_run(args.task, **run)  # bad input is refused before --out is made
     table = args.out / f"results.{args.format}"
     results.check_table_format(table)  # a missing Parquet engine too, before the work
@@ -162,7 +193,7 @@ def _train_into(args: argparse.Namespace, run: dict, table: Path) -> None:
             "algorithm": args.algorithm,
             "seeds": args.seeds,
             "static": frame.attrs["static"],
-            "hparams": {k: frame[k].iloc[0] for k in api.HPARAM_KWARGS if k in frame},
+            "hparams": {k: frame[k].iloc[0] for k in cfg.HPARAM_KWARGS if k in frame},
             "versions": results.package_versions(),
             "device": results.device_description(),
             "wall_time_s": time.perf_counter() - start,

@@ -5,11 +5,17 @@ grid of configurations is one `vmap` axis.  `StaticConfig` holds only what sets
 shapes or loop lengths; two programs with equal `StaticConfig` share one
 compilation.  Validation happens here, on concrete values, before anything is
 traced or compiled.
+
+Each hyper-parameter a user gives is declared once, as a `Knob` of `KNOBS` (default, type, bound or
+allowed names, help), and each size of `StaticConfig` as a field with its help and bound (`SIZE_FIELDS`):
+`hparams`' keywords and checks, `dj.run`'s keywords, the command's flags and the report's defaults are
+made from them.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from typing import Any, Sequence
 
 import jax
@@ -30,6 +36,15 @@ PAPER_BRANCH, REFERENCE_BRANCH = range(len(TD_EX_BRANCHES))
 PAPER_STEPS = 977 * 2048  # the paper's 2e6 steps as whole iterations: the first multiple of the rollout >= 2e6
 
 
+def _size(default: Any, help: str, *, kind: type = int, minimum: int = 1, derived: bool = False) -> Any:
+    """A field of `StaticConfig` declared once: its default, type, bound and help (the CLI's flag and its text).
+
+    `derived`: the Python API sizes it from the run's hyper-parameters unless told otherwise (`h_max` from the
+    FHTD horizon, ...), so the command line has no flag for it.
+    """
+    return dataclasses.field(default=default, metadata=dict(help=help, kind=kind, minimum=minimum, derived=derived))
+
+
 @dataclasses.dataclass(frozen=True)
 class StaticConfig:
     """Shapes and loop lengths of one compiled program (hashable), and the env it steps (`env`, one
@@ -48,17 +63,17 @@ class StaticConfig:
 
     task: str = "halfcheetah"
     total_steps: int = PAPER_STEPS
-    rollout_length: int = 2048
-    num_envs: int = 1
-    epochs: int = 10
-    num_minibatches: int = 32
-    hidden_sizes: tuple[int, ...] = (64, 64)
-    h_max: int = 0
-    n_max: int = 0
-    flip: bool = False
-    episode_window: int = 100
-    metric_window: int = 10
-    warp_runs: int = 1  # on warp: the runs the program vmaps over (sizes its shared contact buffer)
+    rollout_length: int = _size(2048, "env steps per env per iteration (the rollout)")
+    num_envs: int = _size(1, "envs per run, stepped in parallel: rollout_length x num_envs transitions per iteration")
+    epochs: int = _size(10, "passes over each iteration's batch")
+    num_minibatches: int = _size(32, "minibatches per epoch (they must divide rollout_length x num_envs)")
+    hidden_sizes: tuple[int, ...] = _size((64, 64), "the actor's and critic's hidden layer widths", kind=tuple)
+    h_max: int = _size(0, "FHTD heads of the program (0: no PPO-FHTD run)", minimum=0, derived=True)
+    n_max: int = _size(0, "TD-Ex successors per step of the program (0: no PPO-TD-Ex run)", minimum=0, derived=True)
+    flip: bool = _size(False, "whether the program's runs may flip their rewards", kind=bool, derived=True)
+    episode_window: int = _size(100, "the last completed episodes that episode_return averages")
+    metric_window: int = _size(10, "the last completed episodes that the learning curves average")
+    warp_runs: int = _size(1, "on warp: the runs the program vmaps over (sizes its shared contact buffer)", derived=True)
     env: envs.EnvConfig = envs.EnvConfig()
 
     def __post_init__(self) -> None:
@@ -70,10 +85,8 @@ class StaticConfig:
         if self.env.warp_worlds is not None:
             raise ValueError(f"env.warp_worlds={self.env.warp_worlds!r}: a StaticConfig sizes warp itself, from "
                              "warp_runs x num_envs x n_max; leave it None and set warp_runs")  # fmt: skip
-        for name in ("rollout_length", "num_envs", "epochs", "num_minibatches", "metric_window"):
-            check_int(name, getattr(self, name), minimum=1)
-        check_int("h_max", self.h_max, minimum=0)
-        check_int("n_max", self.n_max, minimum=0)
+        for name in ("rollout_length", "num_envs", "epochs", "num_minibatches", "metric_window", "h_max", "n_max"):
+            check_int(name, getattr(self, name), minimum=SIZE_FIELDS[name].metadata["minimum"])
         check_int("episode_window", self.episode_window, minimum=self.metric_window)
         if self.batch_size % self.num_minibatches:
             raise ValueError(
@@ -125,6 +138,85 @@ class StaticConfig:
 
 
 STATIC_FIELDS = tuple(f.name for f in dataclasses.fields(StaticConfig) if f.name != "env")
+# The declared sizes (`_size`): their metadata makes the checks above and the command's flags.
+SIZE_FIELDS = {f.name: f for f in dataclasses.fields(StaticConfig) if "help" in f.metadata}
+LOOP_SIZES = ("rollout_length", "num_minibatches", "epochs", "num_envs")  # what an experiment's scale sets
+
+
+# What a bound of `Knob` allows, as a check of a whole grid and the words a refusal says.
+BOUNDS = {
+    "unit": (lambda v: np.isfinite(v) & (v >= 0) & (v <= 1), "a number in [0, 1]"),
+    "positive": (lambda v: np.isfinite(v) & (v > 0), "a number > 0"),
+    "1 or 2": (lambda v: (v == 1) | (v == 2), "1 or 2"),
+    ">= 1": (lambda v: v >= 1, "an integer >= 1"),
+    ">= 0": (lambda v: v >= 0, "an integer >= 0"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Knob:
+    """One hyper-parameter as a user gives it, declared once: `hparams`' keyword, `dj.run`'s, the command's flag.
+
+    `kind` is what the user gives (float, int, or str for a name of `choices`, which the run holds as the
+    name's index); `bound` a key of `BOUNDS` (`check_hparams` applies it to every run); `none`, where the
+    default is None, what None means; `names_config`: whether the value tells one configuration from
+    another in a report (the learning rates do not: a sweep searches them).
+    """
+
+    name: str
+    default: Any
+    kind: type
+    help: str
+    bound: str | None = None
+    choices: tuple[str, ...] = ()
+    none: str = ""
+    names_config: bool = True
+
+    def __post_init__(self) -> None:
+        if self.bound is not None and self.bound not in BOUNDS:
+            raise ValueError(f"knob {self.name}: unknown bound {self.bound!r}; allowed: {', '.join(BOUNDS)}")
+
+    @property
+    def allowed(self) -> str:
+        """What a value may be, in a refusal's words."""
+        text = BOUNDS[self.bound][1] if self.bound else f"one of {', '.join(self.choices)}"
+        return f"{text} (or None for {self.none})" if self.none and self.kind is int else text
+
+    @property
+    def help_text(self) -> str:
+        """The flag's help: what it is and its default."""
+        default = self.none if self.default is None else self.default
+        return f"{self.help} (default: {default})"
+
+
+# Every hyper-parameter a run takes besides its algorithm: a new one is one line here, a field of `HParams` and
+# its use.  Their order is the order of the command's flags and of the report's configuration columns.
+KNOBS = (
+    Knob("gamma_actor", 1.0, float, "gamma_A: the actor terms' weight gamma_A^t", "unit"),
+    Knob("gamma_critic", None, float, "gamma_C: the critic's discount", "unit",
+         none="the algorithm's: 0.99, 1 for ppo_fhtd"),  # fmt: skip
+    Knob("gamma", None, float, "the objective's discount, of the discounted-return metric", "unit",
+         none="gamma_critic"),  # fmt: skip
+    Knob("horizon", 1, int, "H: PPO-FHTD's horizon, the head it reads", ">= 1"),
+    Knob("fhtd_param", 1, int, "PPO-FHTD's parameterisation: 1 trains heads 1..H, 2 every head", "1 or 2"),
+    Knob("n_extra", 0, int, "N: PPO-TD-Ex's extra transitions per step", ">= 0"),
+    Knob("lr_actor", 3e-4, float, "alpha_A: the actor's learning rate", "positive", names_config=False),
+    Knob("critic_lr_ratio", 3.0, float, "beta: the critic's learning rate over the actor's", "positive",
+         names_config=False),  # fmt: skip
+    Knob("flip_t0", None, int, "the reward flip's step t0 (envs.flip_step(gamma) is the paper's)", ">= 0",
+         none="no flip"),  # fmt: skip
+    Knob("td_ex_branch", "paper", str, "where ppo_td_ex's successors start: paper (S_t, the same t) or reference "
+         "(the state after the main step, t = 0)", choices=TD_EX_BRANCHES),  # fmt: skip
+    Knob("actor_weighting", None, str, "the main actor term's per-sample weight (dis_ppo may take any)",
+         choices=ACTOR_WEIGHTINGS, none="the algorithm's: discount for dis_ppo and aux_ppo, none otherwise"),  # fmt: skip
+    Knob("gae_lambda", 0.0, float, "GAE's lambda of the actor's advantage (0: the one-step TD error)", "unit"),
+    Knob("kl_threshold", 1.5 * 0.01, float, "the KL gate: an actor step is skipped above this approximate KL "
+         "(the reference's 1.5 x 0.01; the paper says 0.01)", "positive"),  # fmt: skip
+    Knob("clip_epsilon", 0.2, float, "PPO's clipping range epsilon", "positive"),
+)
+HPARAM_KNOBS = {k.name: k for k in KNOBS}
+HPARAM_KWARGS = tuple(HPARAM_KNOBS)  # `hparams`' keywords (and `dj.run`'s besides the static options)
+HPARAM_DEFAULTS = {k.name: k.default for k in KNOBS}
 
 
 @struct.dataclass
@@ -169,74 +261,52 @@ class HParams:
         return self.lr_actor * self.critic_lr_ratio
 
 
-INT_FIELDS = ("algorithm", "horizon", "fhtd_param", "n_extra", "flip_t0", "actor_weighting", "td_ex_branch",
-              "critic_target", "aux_head")  # fmt: skip
-NAMED_FIELDS = {"algorithm": ALGORITHMS, "actor_weighting": ACTOR_WEIGHTINGS, "td_ex_branch": TD_EX_BRANCHES}
 HPARAM_FIELDS = tuple(f.name for f in dataclasses.fields(HParams))
 # What the algorithm's name says in a results table: its row's critic target and aux head.
 ROW_ONLY_FIELDS = ("critic_target", "aux_head")
+INT_FIELDS = ("algorithm", *(k.name for k in KNOBS if k.kind is not float), *ROW_ONLY_FIELDS)
+NAMED_FIELDS = {"algorithm": ALGORITHMS, **{k.name: k.choices for k in KNOBS if k.choices}}
 
 
-def hparams(
-    algorithm: str = "ppo",
-    *,
-    gamma_actor: float = 1.0,
-    gamma_critic: float | None = None,
-    gamma: float | None = None,
-    horizon: int = 1,
-    fhtd_param: int = 1,
-    n_extra: int = 0,
-    lr_actor: float = 3e-4,
-    critic_lr_ratio: float = 3.0,
-    flip_t0: int | None = None,
-    gae_lambda: float = 0.0,
-    kl_threshold: float = 1.5 * 0.01,
-    clip_epsilon: float = 0.2,
-    actor_weighting: str | None = None,
-    td_ex_branch: str = "paper",
-) -> HParams:
-    """One run's hyper-parameters from readable values (the paper's defaults).
+def hparams(algorithm: str = "ppo", **given: Any) -> HParams:
+    """One run's hyper-parameters from readable values: `given` are `KNOBS` by name, each defaulting to its own.
 
-    The algorithm's row of `VARIANTS` sets the traced fields the core reads
-    (`variants.traced_fields`).  `gamma_critic` defaults to 0.99, and to 1 for PPO-FHTD,
-    whose heads bootstrap without discount (it must be 1 there).  `gamma` (objective discount, for the
-    discounted-return metric) defaults to `gamma_critic`.  `flip_t0=None` is no
-    flip; `envs.flip_step(gamma)` gives the paper's `t0`.  The KL gate skips the
-    actor step when the approximate KL exceeds `kl_threshold` (1.5 x 0.01, the
-    reference's choice; the paper says 0.01).  `actor_weighting` (one of
-    `ACTOR_WEIGHTINGS`) defaults to the algorithm's: "discount" for DisPPO and
-    AuxPPO, "none" otherwise; DisPPO may take any.  `td_ex_branch` is one of
-    `TD_EX_BRANCHES`.
+    The algorithm's row of `VARIANTS` sets the traced fields the core reads (`variants.traced_fields`), and
+    the defaults that depend on it: `gamma_critic` 0.99, and 1 for PPO-FHTD, whose heads bootstrap without
+    discount (it must be 1 there); `actor_weighting` "discount" for DisPPO and AuxPPO, "none" otherwise
+    (DisPPO may take any of `ACTOR_WEIGHTINGS`).  `gamma` (the objective's discount, for the
+    discounted-return metric) defaults to `gamma_critic`; `flip_t0=None` is no flip (`envs.flip_step(gamma)`
+    gives the paper's `t0`).
     """
+    unknown = sorted(set(given) - set(HPARAM_KNOBS))
+    if unknown:
+        raise ValueError(f"unknown hyper-parameter {unknown[0]!r}; allowed: {', '.join(HPARAM_KNOBS)}")
     row = variants.variant(algorithm)
-    if gamma_critic is None:
-        gamma_critic = variants.default_gamma_critic(row)
-    if actor_weighting is None:
-        actor_weighting = row.actor_weighting
-    for name, value in (("actor_weighting", actor_weighting), ("td_ex_branch", td_ex_branch)):
-        if value not in NAMED_FIELDS[name]:
-            raise ValueError(f"unknown {name} {value!r}; allowed: {', '.join(NAMED_FIELDS[name])}")
-    values = dict(
-        algorithm=ALGORITHMS.index(algorithm),
-        gamma_actor=gamma_actor,
-        gamma_critic=gamma_critic,
-        gamma=gamma_critic if gamma is None else gamma,
-        horizon=horizon,
-        fhtd_param=fhtd_param,
-        n_extra=n_extra,
-        lr_actor=lr_actor,
-        critic_lr_ratio=critic_lr_ratio,
-        flip_t0=envs.resolve_flip_t0(flip_t0),
-        gae_lambda=gae_lambda,
-        kl_threshold=kl_threshold,
-        clip_epsilon=clip_epsilon,
-        actor_weighting=ACTOR_WEIGHTINGS.index(actor_weighting),
-        td_ex_branch=TD_EX_BRANCHES.index(td_ex_branch),
-        **variants.traced_fields(row, gamma_critic),
-    )
-    hp = HParams(**{k: np.asarray(v, np.int32 if k in INT_FIELDS else np.float32) for k, v in values.items()})
+    values = {**HPARAM_DEFAULTS, **given}
+    if values["gamma_critic"] is None:
+        values["gamma_critic"] = variants.default_gamma_critic(row)
+    if values["gamma"] is None:
+        values["gamma"] = values["gamma_critic"]
+    if values["actor_weighting"] is None:
+        values["actor_weighting"] = row.actor_weighting
+    values["flip_t0"] = envs.resolve_flip_t0(values["flip_t0"])
+    for name, allowed in NAMED_FIELDS.items():
+        if name in values:
+            if values[name] not in allowed:
+                raise ValueError(f"unknown {name} {values[name]!r}; allowed: {', '.join(allowed)}")
+            values[name] = allowed.index(values[name])
+    values.update(algorithm=ALGORITHMS.index(algorithm), **variants.traced_fields(row, values["gamma_critic"]))
+    hp = HParams(**{k: np.asarray(values[k], np.int32 if k in INT_FIELDS else np.float32) for k in HPARAM_FIELDS})
     check_hparams(hp)
     return hp
+
+
+# `hparams`' signature as the declaration makes it: `help(dj.hparams)` and editors show every keyword and default.
+hparams.__signature__ = inspect.Signature([
+    inspect.Parameter("algorithm", inspect.Parameter.POSITIONAL_OR_KEYWORD, default="ppo", annotation=str),
+    *(inspect.Parameter(k.name, inspect.Parameter.KEYWORD_ONLY, default=k.default,
+                        annotation=k.kind if k.default is not None else f"{k.kind.__name__} | None") for k in KNOBS),
+], return_annotation=HParams)  # fmt: skip
 
 
 def default_gamma_critic(algorithm: str) -> float:
@@ -295,37 +365,28 @@ def check_hparams(hp: HParams, static: StaticConfig | None = None) -> None:
     leaves = {name: np.asarray(getattr(hp, name)) for name in HPARAM_FIELDS}
     if any(isinstance(v, jax.core.Tracer) for v in leaves.values()):
         raise TypeError("check_hparams needs concrete values, not traced ones")
-    alg = leaves["algorithm"]
-    _bad("algorithm", alg, (alg >= 0) & (alg < len(ALGORITHMS)), f"ids 0..{len(ALGORITHMS) - 1} = {ALGORITHMS}")
-    for name in ("gamma_actor", "gamma_critic", "gamma", "gae_lambda"):
+    for name, ids in NAMED_FIELDS.items():
         v = leaves[name]
-        _bad(name, v, np.isfinite(v) & (v >= 0) & (v <= 1), "a number in [0, 1]")
-    for name in ("lr_actor", "critic_lr_ratio", "kl_threshold", "clip_epsilon"):
-        v = leaves[name]
-        _bad(name, v, np.isfinite(v) & (v > 0), "a number > 0")
+        _bad(name, v, (v >= 0) & (v < len(ids)), f"ids 0..{len(ids) - 1} = {ids}")
+    for knob in KNOBS:
+        if knob.bound is not None:
+            _bad(knob.name, leaves[knob.name], BOUNDS[knob.bound][0](leaves[knob.name]), knob.allowed)
     _check_row(leaves)
+    alg = leaves["algorithm"]
     fhtd = leaves["critic_target"] == FHTD_TARGET
     extra = _column(lambda r: r.extra_transitions)[alg]
-    h, p, n = leaves["horizon"], leaves["fhtd_param"], leaves["n_extra"]
-    _bad("horizon", h, h >= 1, "an integer >= 1")
-    _bad("fhtd_param", p, (p == 1) | (p == 2), "1 or 2")
-    _bad("n_extra", n, n >= 0, "an integer >= 0")
+    h, n = leaves["horizon"], leaves["n_extra"]
     _bad("n_extra", n, extra | (n == 0), f"0 unless the algorithm is {_names(lambda r: r.extra_transitions)}")
     gc = leaves["gamma_critic"]
     _bad("gamma_critic", gc, ~fhtd | (gc == 1), f"1 for {_names(lambda r: r.critic_target == 'fhtd')} (its heads "
          "bootstrap without discount)")  # fmt: skip
     w, branch = leaves["actor_weighting"], leaves["td_ex_branch"]
-    _bad("actor_weighting", w, (w >= 0) & (w < len(ACTOR_WEIGHTINGS)), f"ids 0..{len(ACTOR_WEIGHTINGS) - 1} = "
-         f"{ACTOR_WEIGHTINGS}")  # fmt: skip
     own = _column(lambda r: ACTOR_WEIGHTINGS.index(r.actor_weighting))[alg]
     _bad("actor_weighting", w, _column(lambda r: r.any_weighting)[alg] | (w == own),
          f"the algorithm's own ({_rows_by('actor_weighting')}); {_names(lambda r: r.any_weighting)} may take any")
-    _bad("td_ex_branch", branch, (branch == PAPER_BRANCH) | (branch == REFERENCE_BRANCH),
-         f"ids 0..{len(TD_EX_BRANCHES) - 1} = {TD_EX_BRANCHES}")  # fmt: skip
     _bad("td_ex_branch", branch, extra | (branch == PAPER_BRANCH),
          f"'paper' unless the algorithm is {_names(lambda r: r.extra_transitions)}")  # fmt: skip
     t0 = leaves["flip_t0"]
-    _bad("flip_t0", t0, t0 >= 0, "an integer >= 0 (or None for no flip)")
     if static is None:
         return
     _bad("horizon", h, ~fhtd | (h <= static.h_max), f"<= h_max = {static.h_max} of the static config for "

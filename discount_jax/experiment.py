@@ -16,7 +16,7 @@ from discount_jax import envs
 from discount_jax.checks import check_int
 
 ALL_TASKS = envs.MUJOCO_TASKS
-BASE_LR = 3e-4
+BASE_LR = cfg.HPARAM_DEFAULTS["lr_actor"]  # the paper's alpha_A, which its search scales
 # The paper's learning-rate search: alpha_A in {0.125, ..., 2} x 3e-4, beta in {1, 3}.
 PAPER_LR_GRID = tuple((a * BASE_LR, b) for a in (0.125, 0.25, 0.5, 1.0, 2.0) for b in (1.0, 3.0))
 PAPER_STEPS = cfg.PAPER_STEPS
@@ -65,10 +65,10 @@ class Scale:
     seeds: int
     search_seeds: int
     lr_grid: tuple[tuple[float, float], ...]
-    rollout_length: int = 2048
-    num_minibatches: int = 32
-    epochs: int = 10
-    num_envs: int = 1
+    rollout_length: int = cfg.SIZE_FIELDS["rollout_length"].default  # the trainer's loop sizes: `cfg.LOOP_SIZES`
+    num_minibatches: int = cfg.SIZE_FIELDS["num_minibatches"].default
+    epochs: int = cfg.SIZE_FIELDS["epochs"].default
+    num_envs: int = cfg.SIZE_FIELDS["num_envs"].default
     chunk_iterations: int = 10
     checkpoint_every: int = 1  # chunks
     env: envs.EnvConfig = envs.EnvConfig()  # the paper's env unless an option says otherwise (envs.EnvConfig)
@@ -78,10 +78,7 @@ class Scale:
             raise ValueError(f"env must be an envs.EnvConfig, got {self.env!r}")
 
     def static_options(self) -> dict[str, Any]:
-        return dict(
-            total_steps=self.total_steps, rollout_length=self.rollout_length, num_minibatches=self.num_minibatches,
-            epochs=self.epochs, num_envs=self.num_envs, env=self.env,
-        )  # fmt: skip
+        return dict(total_steps=self.total_steps, env=self.env, **{name: getattr(self, name) for name in cfg.LOOP_SIZES})
 
     def values(self) -> dict[str, Any]:
         """The fields by name, the env's flat among them (what a sweep's identity records)."""

@@ -38,11 +38,11 @@ def static_for(experiment: exp_mod.Experiment, scale: exp_mod.Scale, task: str) 
     """Shapes of a task's program: `h_max`/`n_max` from its largest horizon (FHTD targets) and extra count."""
     h_max = n_max = 0
     for config in experiment.configs:
-        options = dict(config.options)
+        options = {**cfg.HPARAM_DEFAULTS, **dict(config.options)}
         row = variants.variant(config.algorithm)
-        h_max = max(h_max, variants.fhtd_heads(row, options.get("horizon", 1), options.get("fhtd_param", 1)))
+        h_max = max(h_max, variants.fhtd_heads(row, options["horizon"], options["fhtd_param"]))
         if row.extra_transitions:
-            n_max = max(n_max, options.get("n_extra", 0))
+            n_max = max(n_max, options["n_extra"])
     return cfg.StaticConfig(task=task, h_max=h_max, n_max=n_max, flip=True in experiment.flips, **scale.static_options())
 
 

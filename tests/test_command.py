@@ -3,6 +3,7 @@ half-made, a train directory plotted, the values a user gave read back as given,
 elapsed time, and the third-party noise it keeps off the terminal (and only that)."""
 
 import errno
+import inspect
 import json
 import os
 import subprocess
@@ -15,7 +16,9 @@ import jax
 import pandas as pd
 import pytest
 
+import discount_jax as dj
 from discount_jax import api, cli, mrp, plots, programs, progress, quiet, report, results
+from discount_jax import config as cfg
 
 PROBE_TRAIN = ["train", "--task", "probe", "--seeds", "2", "--total-steps", "128", "--rollout-length", "64",
                "--num-minibatches", "4", "--epochs", "1", "--gamma-critic", "0.99", "--no-progress"]  # fmt: skip
@@ -130,6 +133,54 @@ def test_help_says_the_default_total_steps_are_the_paper_s_hours_on_a_cpu():
     train = cli.build_parser()._subparsers._group_actions[0].choices["train"]
     text = " ".join(train.format_help().split())
     assert "the default is the paper's 2,000,896" in text and "hours on a CPU" in text
+
+
+def _train_parser():
+    return cli.build_parser()._subparsers._group_actions[0].choices["train"]
+
+
+def test_every_keyword_dj_run_takes_is_a_flag_of_train():
+    # dj.run's own keywords, the declared hyper-parameters, StaticConfig's fields and the env's: each is a flag of
+    # `train` with the keyword as its dest, except the sizes `dj.run` derives from the run unless told otherwise
+    # (declared `derived`) and warp's world count (StaticConfig refuses it: warp_runs sizes it).
+    keywords = {n for n in inspect.signature(dj.run).parameters if n != "options"}
+    keywords |= {*cfg.HPARAM_KWARGS, *api.STATIC_FIELDS}
+    derived = {name for name, field in cfg.SIZE_FIELDS.items() if field.metadata["derived"]}
+    assert derived == {"h_max", "n_max", "flip", "warp_runs"}
+    dests = {action.dest for action in _train_parser()._actions} | {"progress"}  # --no-progress
+    assert "no_progress" in dests and {"gae_lambda", "kl_threshold", "clip_epsilon"} <= dests
+    assert sorted(keywords - derived - {"warp_worlds"} - dests) == []
+
+
+# A valid value other than the default for every declared hyper-parameter and size: a new one needs its own here.
+FLAG_VALUES = {
+    "gamma_actor": 0.5, "gamma_critic": 0.9, "gamma": 0.8, "horizon": 3, "fhtd_param": 2, "n_extra": 2,
+    "lr_actor": 1e-3, "critic_lr_ratio": 1.0, "flip_t0": 7, "td_ex_branch": "reference", "actor_weighting": "log_linear",
+    "gae_lambda": 0.9, "kl_threshold": 0.02, "clip_epsilon": 0.1, "rollout_length": 64, "num_envs": 2, "epochs": 3,
+    "num_minibatches": 4, "hidden_sizes": (8, 4), "episode_window": 20, "metric_window": 5,
+}  # fmt: skip
+
+
+def test_each_train_flag_reaches_dj_run_as_its_keyword():
+    declared = {*cfg.HPARAM_KWARGS, *(n for n, f in cfg.SIZE_FIELDS.items() if not f.metadata["derived"])}
+    assert set(FLAG_VALUES) == declared
+    parser = _train_parser()
+    defaults = {**cfg.HPARAM_DEFAULTS, **{n: f.default for n, f in cfg.SIZE_FIELDS.items()}}
+    for name, value in FLAG_VALUES.items():
+        text = ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+        args = parser.parse_args(["--task", "probe", "--out", "x", cli.flag(name), text])
+        run = cli.train_run(args)
+        assert run[name] == value, name
+        assert parser.get_default(name) == defaults[name]
+    run = cli.train_run(parser.parse_args(["--task", "probe", "--out", "x", "--time-limit", "9",
+                                           "--task-kwargs", "length=8", "--flip", "--gamma", "0.9"]))  # fmt: skip
+    assert run["time_limit"] == 9 and run["task_kwargs"] == (("length", 8),) and run["flip_t0"] == dj.flip_step(0.9)
+    # The flags' values as `dj.run` takes them make a valid run (its hyper-parameters as the table reads them).
+    static, hp, _ = api.resolve_run("probe", **cli.train_run(parser.parse_args(
+        ["--task", "probe", "--out", "x", "--algorithm", "ppo_td_ex", "--n-extra", "2", "--gae-lambda", "0.9",
+         "--kl-threshold", "0.02", "--clip-epsilon", "0.1", "--total-steps", "2048"])))  # fmt: skip
+    row = cfg.hparams_table(hp)[0]
+    assert (row["gae_lambda"], row["kl_threshold"], row["clip_epsilon"], static.n_max) == (0.9, 0.02, 0.1, 2)
 
 
 # ---------------------------------------------------------------- what a train directory holds

@@ -32,7 +32,7 @@ import pandas as pd
 
 from discount_jax import config as cfg
 from discount_jax import envs, experiment as exp_mod, results
-from discount_jax.variants import VARIANTS
+from discount_jax.variants import FHTD_ALL_HEADS, VARIANTS
 
 UNDISCOUNTED, DISCOUNTED = exp_mod.SELECTION_METRICS  # a scenario is named by its selection column
 
@@ -57,16 +57,13 @@ MEASURE_TEXT = {
     "area": "the area under the 10-episode curve: its mean over the run's iterations",
 }
 
-# Hyper-parameter columns that name a configuration, and the value each takes where a table lacks it.
-IDENTITY = (
-    "algorithm", "gamma_actor", "gamma_critic", "gamma", "horizon", "fhtd_param", "n_extra", "flip_t0",
-    "td_ex_branch", "actor_weighting", "gae_lambda", "kl_threshold", "clip_epsilon",
-)  # fmt: skip
-FLOAT_DEFAULTS = {"gamma_actor": 1.0, "gae_lambda": 0.0, "kl_threshold": 1.5 * 0.01, "clip_epsilon": 0.2}
-INT_DEFAULTS = {"horizon": 1, "fhtd_param": 1, "n_extra": 0}
+# Hyper-parameter columns that name a configuration (`config.Knob.names_config`), and the value each takes where a
+# table lacks it (its declared default; those of None, the gammas, the flip and the weighting, are resolved below).
+IDENTITY = ("algorithm", *(k.name for k in cfg.KNOBS if k.names_config))
+FLOAT_DEFAULTS = {k.name: k.default for k in cfg.KNOBS if k.names_config and k.kind is float and k.default is not None}
+INT_DEFAULTS = {k.name: k.default for k in cfg.KNOBS if k.names_config and k.kind is int and k.default is not None}
 NO_FLIP = -1  # flip_t0 of a run without a flip, in the report's tables
-DEFAULT_BRANCH = cfg.TD_EX_BRANCHES[0]
-FHTD_ALL_HEADS = 1024  # SPEC §4: at H = 1024 both parameterisations train every head, one model
+DEFAULT_BRANCH = cfg.HPARAM_DEFAULTS["td_ex_branch"]
 RUN_KEYS = ("stage", "task", "config", "flip", "seed", "lr_actor", "critic_lr_ratio")
 TABLE_COLUMNS = ("task", "stage", "seed", "algorithm", "gamma_critic", "env_steps", "lr_actor", "critic_lr_ratio",
                  UNDISCOUNTED, DISCOUNTED)  # fmt: skip
