@@ -5,17 +5,16 @@ from __future__ import annotations
 import time
 from typing import Any, Sequence
 
-import jax
 import numpy as np
 import pandas as pd
 
 from discount_jax import config as cfg
-from discount_jax import envs, interrupts, variants
+from discount_jax import envs, interrupts, runner, variants
 from discount_jax.checks import is_int
-from discount_jax.progress import compiling
-from discount_jax.train import chunk_length, make_trainer
+from discount_jax.progress import progress_bar
+from discount_jax.train import chunk_length
 
-PROGRESS_CHUNK = 25  # iterations per compiled chunk when `run` shows its progress
+PROGRESS_CHUNK = 25  # iterations per compiled chunk, between which `run` shows its progress and polls for signals
 
 STATIC_FIELDS = cfg.STATIC_FIELDS + envs.ENV_FIELDS  # the env's options flat, as `make_env` takes them
 HPARAM_KWARGS = cfg.HPARAM_KWARGS  # the declared hyper-parameters (`config.KNOBS`)
@@ -31,10 +30,6 @@ def resolve_seeds(seeds: int | Sequence[int]) -> list[int]:
     if not seeds or not all(is_int(s, 0) for s in seeds):
         raise ValueError(f"seeds must be a count >= 1 or a non-empty list of integers >= 0, got {seeds!r}")
     return [int(s) for s in seeds]
-
-
-def seed_keys(seeds: Sequence[int]) -> jax.Array:
-    return jax.numpy.stack([jax.random.PRNGKey(s) for s in seeds])
 
 
 def metrics_frame(metrics: dict[str, Any], seeds: Sequence[int], extra: dict[str, Any] | None = None) -> pd.DataFrame:
@@ -105,15 +100,15 @@ def run(
     `StaticConfig`), the env's fields flat (`start_pool`, `mjx_impl`, ... of `envs.EnvConfig`, a
     convenience: they make the `StaticConfig`'s `env`) or hyper-parameters (`gamma_critic`, `horizon`,
     ... of `hparams`).  `h_max`/`n_max`/`flip` default to what the configuration needs.
-    The iterations run in compiled chunks of up to `PROGRESS_CHUNK` (one
-    program, the same for every chunk), so that `progress` can show a bar and
+    The seeds are the runs of a sweep's program (`runner.start`: sharded over the devices, compiled once
+    per shape), run in chunks of up to `PROGRESS_CHUNK` iterations, so that `progress` can show a bar and
     SIGINT or SIGTERM stop the run between two polls (`interrupts`).
     """
     static, hp, seed_list = resolve_run(task, algorithm=algorithm, seeds=seeds, total_steps=total_steps, **options)
     start = time.perf_counter()
     desc = f"{task} {algorithm} ({len(seed_list)} seed{'s' if len(seed_list) > 1 else ''})"
     with interrupts.polled():
-        metrics = _run_in_chunks(static, cfg.as_arrays(hp), seed_keys(seed_list), desc, progress)
+        metrics = _run_in_chunks(static, hp, seed_list, desc, progress)
     wall = time.perf_counter() - start
     row = cfg.hparams_table(hp)[0]
     frame = metrics_frame(metrics, seed_list, {"task": task, **row})
@@ -121,27 +116,14 @@ def run(
     return frame
 
 
-def _run_in_chunks(static: cfg.StaticConfig, hp: cfg.HParams, keys: jax.Array, desc: str,
+def _run_in_chunks(static: cfg.StaticConfig, hp: cfg.HParams, seeds: list[int], desc: str,
                    progress: bool) -> dict[str, np.ndarray]:  # fmt: skip
-    """`train`'s metrics `[seed, iteration]`, computed chunk by chunk (under a progress bar if `progress`)."""
-    from tqdm.auto import tqdm
-
-    trainer = make_trainer(static)
+    """`train`'s metrics `[seed, iteration]`, in their own dtypes: the sweep's program (`runner.start`: one run
+    per seed), driven chunk by chunk under a progress bar if `progress`."""
     chunk = chunk_length(static.num_iterations, PROGRESS_CHUNK)
-    init = jax.jit(jax.vmap(trainer.init, in_axes=(None, 0)))
-    step = jax.jit(jax.vmap(lambda s, h: trainer.run_iterations(s, h, chunk), in_axes=(0, None)))
-    with compiling(f"compiling {desc}: {static.num_iterations} iterations in chunks of {chunk}...", desc,
-                   show=progress):  # fmt: skip
-        state = interrupts.in_thread(init, hp, keys)
-        compiled = interrupts.in_thread(lambda: step.lower(state, hp).compile())
-    parts = []
-    with tqdm(total=static.num_iterations, desc=desc, unit="it", dynamic_ncols=True, disable=not progress) as bar:
-        for _ in range(static.num_iterations // chunk):
-            state, metrics = compiled(state, hp)
-            parts.append(jax.device_get(interrupts.wait_ready(metrics)))
-            returns = np.asarray(parts[-1]["episode_return"])[:, -1]
-            if np.isfinite(returns).any():
-                bar.set_postfix(mean_return=f"{np.nanmean(np.where(np.isfinite(returns), returns, np.nan)):.1f}",
-                                refresh=False)  # fmt: skip
-            bar.update(chunk)
-    return {k: np.concatenate([np.asarray(p[k]) for p in parts], axis=1) for k in parts[0]}
+    grid = cfg.stack_hparams([hp] * len(seeds))
+    runs = runner.start(static, grid, seeds, chunk, name=desc, show=progress, sized=True)
+    with progress_bar(static.num_iterations, desc, progress, 0) as bar:
+        for c in range(runs.n_chunks):
+            runs.step(c, bar)
+    return runs.metrics(own_dtypes=True)

@@ -59,20 +59,23 @@ def pad_runs(tree, n_devices: int):
     return jax.tree.map(lambda x: np.concatenate([np.asarray(x), np.repeat(np.asarray(x)[:1], extra, 0)]), tree)
 
 
-def program(static: cfg.StaticConfig, chunk: int, hp, keys, *, name: str = "stage", n_runs: int | None = None):
+def program(static: cfg.StaticConfig, chunk: int, hp, keys, *, name: str = "stage", n_runs: int | None = None,
+            show: bool = True, sized: bool = False):  # fmt: skip
     """The jitted init and the compiled chunk program, cached (`PROGRAMS`); returns them and the compile time.
 
     The compile time is 0 when cached.  The compile runs in a worker thread (`interrupts.in_thread`), so that
     a signal stops the sweep during it, and is announced with its size, its elapsed time while it runs and then
-    its time (`progress.compiling`).
+    its time (`progress.compiling`; `show=False`: nothing is said).  `sized`: on warp, `static` is sized for
+    its runs already (`program_static`).
     """
     n_padded = int(keys.shape[0])
-    static = program_static(static, n_padded, len(jax.devices()))
+    static = program_static(static, n_padded, len(jax.devices()), sized=sized)
     cache_key = (static, chunk, n_padded, len(jax.devices()))
     size = f"{n_runs or n_padded} runs x {static.num_iterations} iterations (chunks of {chunk}), {static.task}"
     if cache_key in PROGRAMS:
         init, step, compiled = PROGRAMS[cache_key]
-        say(f"{name}: {size}, on the program compiled for an earlier stage of the same shapes")
+        if show:
+            say(f"{name}: {size}, on the program compiled for an earlier stage of the same shapes")
         return init, step, compiled, 0.0
     trainer = make_trainer(static)
     # Every leaf of the inputs, state and metrics has the run axis first: shard it, so the
@@ -85,23 +88,25 @@ def program(static: cfg.StaticConfig, chunk: int, hp, keys, *, name: str = "stag
         in_shardings=(runs, runs), out_shardings=runs, donate_argnums=donate,
     )  # fmt: skip
     start = time.perf_counter()
-    with compiling(f"compiling {name}: {size}, on {len(jax.devices())} {jax.default_backend()} device(s)...", name):
+    with compiling(f"compiling {name}: {size}, on {len(jax.devices())} {jax.default_backend()} device(s)...", name,
+                   show=show):  # fmt: skip
         compiled = interrupts.in_thread(lambda: step.lower(init(hp, keys), hp).compile())  # traced there too
     compile_s = time.perf_counter() - start
     PROGRAMS[cache_key] = (init, step, compiled)
     return init, step, compiled, compile_s
 
 
-def program_static(static: cfg.StaticConfig, runs: int, devices: int) -> cfg.StaticConfig:
-    """The program's static config for `runs` (padded) runs on `devices` devices: on warp, sized for them.
+def program_static(static: cfg.StaticConfig, runs: int, devices: int, *, sized: bool = False) -> cfg.StaticConfig:
+    """The program's static config for `runs` (padded) runs on `devices` devices: on warp, sized for them
+    (`sized`: it is already, as its caller chose; a size that the runs exceed is refused while tracing).
 
     Warp's contact buffer is one array that every world of the program shares, so its runs cannot be
-    sharded over devices (each device would need a buffer of its own): warp sweeps run on one device.
+    sharded over devices (each device would need a buffer of its own): warp programs run on one device.
     """
     if static.env.mjx_impl != "warp":
         return static
     check_warp_devices(devices)
-    return dataclasses.replace(static, warp_runs=runs)
+    return static if sized else dataclasses.replace(static, warp_runs=runs)
 
 
 def check_warp_devices(devices: int) -> None:

@@ -72,8 +72,7 @@ def run_sweeps(
     deadline = None if time_budget is None else time.monotonic() + time_budget
     tables = {}
     with interrupts.polled():  # SIGINT and SIGTERM are raised at the runner's polls (`interrupts`)
-        done = _run_programs(experiments, scale_name, scale, out, resume, progress, stop_after, merged=merged,
-                             deadline=deadline)  # fmt: skip
+        done = _run_programs(experiments, scale_name, scale, out, resume, progress, stop_after, deadline)
         for e in experiments:
             where, written = out, recorded
             if merged:
@@ -81,11 +80,6 @@ def run_sweeps(
                                                 "merged_with": [n for n in names if n != e.name]}  # fmt: skip
             tables[e.name] = _write_experiment(where, e, written, done[e.name], started, plot)
     return tables
-
-
-def run_sweep(experiment: exp_mod.Experiment, scale_name: str, out: Path, **options) -> pd.DataFrame:
-    """One experiment's sweep, its outputs in `out` (`run_sweeps` with its options); returns its results table."""
-    return run_sweeps([experiment], scale_name, out, **options)[experiment.name]
 
 
 @dataclasses.dataclass
@@ -97,10 +91,10 @@ class _Done:
     stages: dict = dataclasses.field(default_factory=dict)  # program name -> timing, of the programs it ran in
 
 
-def _run_programs(experiments, scale_name, scale, out, resume, progress, stop_after, *, merged,
-                  deadline=None) -> dict[str, _Done]:  # fmt: skip
+def _run_programs(experiments, scale_name, scale, out, resume, progress, stop_after, deadline) -> dict[str, _Done]:
     """Per task: every search program, the learning-rate choice, every final program."""
     done = {e.name: _Done() for e in experiments}
+    merged = len(experiments) > 1  # the programs' names: `merge.program_name`, which says their shapes
     tasks = list(dict.fromkeys(t for e in experiments for t in e.tasks_at(scale_name)))
     for task in tasks:
         members = [e for e in experiments if task in e.tasks_at(scale_name)]

@@ -96,11 +96,11 @@ def test_a_job_committed_after_its_search_resumes_from_the_committed_files_to_th
     job = campaign.Job("tiny", experiment.name, "probe", claims=())
     root = tmp_path / "reproduction"
     full = tmp_path / "full"
-    sweep.run_sweep(experiment, "tiny", full, scale=SCALE, progress=False, plot=False)
+    sweep.run_sweeps([experiment], "tiny", full, scale=SCALE, progress=False, plot=False)
 
     gpu = tmp_path / "gpu-call-1"  # a call that finishes the search and is cut inside the final stage
     with pytest.raises(runner.SweepInterrupted):
-        sweep.run_sweep(experiment, "tiny", gpu, scale=SCALE, progress=False, plot=False, stop_after=("probe-final", 1))
+        sweep.run_sweeps([experiment], "tiny", gpu, scale=SCALE, progress=False, plot=False, stop_after=("probe-final", 1))
     assert campaign.ingest(root, job, gpu, commit="abc123") == ["search"]
     committed = root / job.path
     timing = json.loads((committed / "stages" / "probe-search.json").read_text())
@@ -110,7 +110,7 @@ def test_a_job_committed_after_its_search_resumes_from_the_committed_files_to_th
 
     fresh = tmp_path / "gpu-call-2"  # another machine: only the committed files
     assert campaign.restore_sweep(root, job, fresh)
-    sweep.run_sweep(experiment, "tiny", fresh, scale=SCALE, progress=False, plot=False, resume=True)
+    sweep.run_sweeps([experiment], "tiny", fresh, scale=SCALE, progress=False, plot=False, resume=True)
     assert campaign.ingest(root, job, fresh, commit="def456") == ["final", "results"]
     assert campaign.job_state(root, job)["done"]
     pd.testing.assert_frame_equal(pd.read_csv(committed / "results.csv.gz"), pd.read_csv(full / "results.csv"))

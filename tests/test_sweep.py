@@ -59,7 +59,7 @@ def experiment_file(tmp_path_factory):
 def full_sweep(experiment_file, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep") / "full"
     experiment = E.load_experiment(str(experiment_file))
-    table = sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False)
+    table = sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False)[experiment.name]
     return experiment, out, table
 
 
@@ -91,13 +91,13 @@ def test_killed_sweep_resumes_to_identical_results(full_sweep, tmp_path):
     experiment, full_out, _ = full_sweep
     out = tmp_path / "killed"
     with pytest.raises(runner.SweepInterrupted):
-        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, stop_after=("probe-search", 2))
+        sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False, stop_after=("probe-search", 2))
     with pytest.raises(FileExistsError, match="--resume"):
-        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False)
+        sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False)
     with pytest.raises(runner.SweepInterrupted):  # killed again, now inside the final stage
-        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, resume=True, stop_after=("probe-final", 1))
+        sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False, resume=True, stop_after=("probe-final", 1))
     assert (out / "stages" / "probe-search.csv").exists() and not (out / "results.csv").exists()
-    sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, resume=True)
+    sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False, resume=True)
     resumed, uninterrupted = pd.read_csv(out / "results.csv"), pd.read_csv(full_out / "results.csv")
     pd.testing.assert_frame_equal(resumed, uninterrupted)
 
@@ -111,12 +111,12 @@ def test_a_sweep_stopped_at_its_time_limit_resumes_elsewhere_to_identical_result
     polls = iter(range(100))  # the 4th poll of the deadline (before compiling, then before chunks 1, 2, 3) says stop
     monkeypatch.setattr(runner, "past", lambda deadline, chunk_s: deadline is not None and next(polls) >= 3)
     with pytest.raises(runner.TimeLimitReached, match="after chunk 2 of 4"):
-        sweep.run_sweep(experiment, "tiny", out, scale=scale, progress=False, plot=False, time_budget=60.0)
+        sweep.run_sweeps([experiment], "tiny", out, scale=scale, progress=False, plot=False, time_budget=60.0)
     assert checkpoints.Checkpoints(out / "checkpoints" / "probe-search").steps() == [2]
     monkeypatch.undo()
     moved = tmp_path / "elsewhere"
     shutil.move(out, moved)
-    sweep.run_sweep(experiment, "tiny", moved, scale=scale, progress=False, plot=False, resume=True, time_budget=600.0)
+    sweep.run_sweeps([experiment], "tiny", moved, scale=scale, progress=False, plot=False, resume=True, time_budget=600.0)
     pd.testing.assert_frame_equal(pd.read_csv(moved / "results.csv"), pd.read_csv(full_out / "results.csv"))
     calls = json.loads((moved / "config.json").read_text())["stages"]["probe-search"]["calls"]
     assert [c["chunks"] for c in calls] == [[0, 2], [2, 4]] and all(c["device"]["platform"] == "cpu" for c in calls)
@@ -142,7 +142,7 @@ def test_a_part_of_the_grid_gives_the_rows_the_whole_sweep_gives_its_configurati
     experiment, full_out, full = full_sweep
     part = experiment.on_configs(["AuxPPO", "1"])  # a label and a position
     assert [c.label for c in part.configs] == ["DisPPO", "AuxPPO"] and part.subset == ("DisPPO", "AuxPPO")
-    table = sweep.run_sweep(part, "tiny", tmp_path / "part", scale=SCALE, progress=False, plot=False)
+    table = sweep.run_sweeps([part], "tiny", tmp_path / "part", scale=SCALE, progress=False, plot=False)[part.name]
     mine = full[full.config.isin(part.subset)].drop(columns="run").reset_index(drop=True)
     # A program of 4 runs and one of 12 are compiled apart, so their sums may round differently: the same values
     # to float32 rounding (approx_kl, a mean of differences of close log-probabilities, the most: 1e-5 relative).
@@ -151,7 +151,7 @@ def test_a_part_of_the_grid_gives_the_rows_the_whole_sweep_gives_its_configurati
     assert marker["configs"] == {"probe-discounted": ["DisPPO", "AuxPPO"]}
     assert "configs" not in json.loads((full_out / "sweep.json").read_text())  # a whole figure records none
     with pytest.raises(ValueError, match="differs in configs"):
-        sweep.run_sweep(experiment.on_configs(["0"]), "tiny", tmp_path / "part", scale=SCALE, progress=False,
+        sweep.run_sweeps([experiment.on_configs(["0"])], "tiny", tmp_path / "part", scale=SCALE, progress=False,
                         resume=True)  # fmt: skip
     with pytest.raises(ValueError, match="no configuration 'PPO-X'; its configurations: 0: PPO, 1: DisPPO"):
         experiment.on_configs(["PPO-X"])
@@ -163,14 +163,14 @@ def test_a_sweep_begun_when_tables_held_float32_noise_resumes_to_the_values_as_g
     experiment, full_out, _ = full_sweep
     out = tmp_path / "before"
     with pytest.raises(runner.SweepInterrupted):
-        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, stop_after=("probe-final", 1))
+        sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False, plot=False, stop_after=("probe-final", 1))
     stage = out / "stages" / "probe-search.csv"
     old = pd.read_csv(stage)
     for name in plan.TRACED_FLOATS:
         old[name] = old[name].astype(np.float32).astype(np.float64)  # what `.item()` of a float32 gave
     assert (old.gamma_critic == np.float64(np.float32(0.9))).all() and not (old.gamma_critic == 0.9).any()
     old.to_csv(stage, index=False)
-    sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
+    sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
     resumed = pd.read_csv(out / "results.csv")
     assert (resumed.gamma_critic == 0.9).all() and (resumed.kl_threshold == 0.015).all()
     pd.testing.assert_frame_equal(resumed, pd.read_csv(full_out / "results.csv"), check_exact=True)
@@ -219,7 +219,7 @@ def test_an_unreadable_checkpoint_is_refused_before_compiling_and_the_previous_o
     experiment, full_out, _ = full_sweep
     out = tmp_path / "corrupt"
     with pytest.raises(runner.SweepInterrupted):  # checkpoints after chunks 1, 2 and 3; the two latest are kept
-        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, stop_after=("probe-search", 3))
+        sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False, plot=False, stop_after=("probe-search", 3))
     stage = out / "checkpoints" / "probe-search"
     assert sorted(p.name for p in stage.iterdir() if p.name.isdigit()) == ["2", "3"]
     data = max((f for f in (stage / "3").rglob("*") if f.is_file()), key=lambda f: f.stat().st_size)
@@ -231,7 +231,7 @@ def test_an_unreadable_checkpoint_is_refused_before_compiling_and_the_previous_o
 
     monkeypatch.setattr(programs, "program", no_compile)
     with pytest.raises(checkpoints.CheckpointError) as refused:
-        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
+        sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
     message = str(refused.value)
     assert "stage probe-search" in message and str(stage / "3") in message
     assert "delete that directory" in message and "after chunk 2" in message and "\n" not in message
@@ -242,7 +242,7 @@ def test_an_unreadable_checkpoint_is_refused_before_compiling_and_the_previous_o
     shutil.rmtree(stage / "3")
     (stage / "4.orbax-checkpoint-tmp-1").mkdir()  # and a write cut short by a kill is discarded, said so
     capsys.readouterr()
-    sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
+    sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
     said = capsys.readouterr().out
     assert "discarding an unfinalised checkpoint (4.orbax-checkpoint-tmp-1" in said
     assert "probe-search: resuming at chunk 3 of 4" in said
@@ -253,11 +253,11 @@ def test_a_resume_says_what_it_reuses_and_where_it_continues(full_sweep, tmp_pat
     experiment, _, _ = full_sweep
     out = tmp_path / "said"
     with pytest.raises(runner.SweepInterrupted):
-        sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, stop_after=("probe-final", 2))
+        sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False, plot=False, stop_after=("probe-final", 2))
     assert checkpoints.describe_progress(out) == (f"safe in {out}: finished stages: probe-search; checkpoints: "
                                             "probe-final up to chunk 2")  # fmt: skip
     capsys.readouterr()
-    sweep.run_sweep(experiment, "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
+    sweep.run_sweeps([experiment], "tiny", out, scale=SCALE, progress=False, plot=False, resume=True)
     said = capsys.readouterr().out.splitlines()
     assert f"probe-search: done, read from {out / 'stages' / 'probe-search.csv'}" in said
     assert "probe-final: resuming at chunk 3 of 4 (its checkpoint after chunk 2)" in said
@@ -274,7 +274,7 @@ def test_sharded_over_four_host_devices_equals_one_device(full_sweep, experiment
         from discount_jax.envs import EnvConfig
         assert len(jax.devices()) == 4
         scale = E.{SCALE!r}  # its env's repr names EnvConfig
-        sweep.run_sweep(E.load_experiment({str(experiment_file)!r}), "tiny", {str(out)!r}, scale=scale,
+        sweep.run_sweeps([E.load_experiment({str(experiment_file)!r})], "tiny", {str(out)!r}, scale=scale,
                         progress=False, plot=False)
         """
     )
@@ -313,7 +313,7 @@ def test_merged_sweep_runs_shared_runs_once_and_gives_each_experiment_its_own_re
     again = E.load_experiment(str(tmp_path / "again.py"))
     out = tmp_path / "merged"
     tables = sweep.run_sweeps([discounted, again], "tiny", out, scale=SCALE, progress=False, plot=False)
-    alone = sweep.run_sweep(again, "tiny", tmp_path / "alone", scale=SCALE, progress=False, plot=False)
+    alone = sweep.run_sweeps([again], "tiny", tmp_path / "alone", scale=SCALE, progress=False, plot=False)["probe-again"]
     stages = json.loads((out / "probe-again" / "config.json").read_text())["stages"]
     assert stages["probe-search-h0-n0-flip"]["runs"] == 12  # probe-again's 4 search runs are probe-discounted's
     for merged, separate in [(out / "probe-discounted", full_out), (out / "probe-again", tmp_path / "alone")]:
@@ -385,7 +385,7 @@ def test_refuses_to_overwrite_an_existing_output_directory(experiment_file, tmp_
     assert cli.main(argv) == 2
     assert (out / "results.csv").read_text() == "precious\n"
     with pytest.raises(ValueError, match="resume.*force"):
-        sweep.run_sweep(E.load_experiment(str(experiment_file)), "tiny", out, scale=SCALE, resume=True, force=True)
+        sweep.run_sweeps([E.load_experiment(str(experiment_file))], "tiny", out, scale=SCALE, resume=True, force=True)
 
 
 def test_learning_rate_choice_ignores_diverged_runs():
