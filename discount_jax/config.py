@@ -155,15 +155,14 @@ BOUNDS = {
 
 @dataclasses.dataclass(frozen=True)
 class Knob:
-    """One hyper-parameter as a user gives it, declared once: `hparams`' keyword, `dj.run`'s, the command's flag.
+    """One hyper-parameter as a user gives it: `hparams`' keyword, `dj.run`'s and the command's flag.
 
     `kind` is what the user gives (float, int, or str for a name of `choices`, which the run holds as the
     name's index); `bound` a key of `BOUNDS` (`check_hparams` applies it to every run); `none`, where the
     default is None, what None means; `names_config`: whether the value tells one configuration from
-    another in a report (the learning rates do not: a sweep searches them).
+    another in a report (the learning rates do not: a sweep searches them).  `name` is its field's.
     """
 
-    name: str
     default: Any
     kind: type
     help: str
@@ -171,10 +170,11 @@ class Knob:
     choices: tuple[str, ...] = ()
     none: str = ""
     names_config: bool = True
+    name: str = ""
 
     def __post_init__(self) -> None:
         if self.bound is not None and self.bound not in BOUNDS:
-            raise ValueError(f"knob {self.name}: unknown bound {self.bound!r}; allowed: {', '.join(BOUNDS)}")
+            raise ValueError(f"unknown bound {self.bound!r}; allowed: {', '.join(BOUNDS)}")
 
     @property
     def allowed(self) -> str:
@@ -189,69 +189,53 @@ class Knob:
         return f"{self.help} (default: {default})"
 
 
-# Every hyper-parameter a run takes besides its algorithm: a new one is one line here, a field of `HParams` and
-# its use.  Their order is the order of the command's flags and of the report's configuration columns.
-KNOBS = (
-    Knob("gamma_actor", 1.0, float, "gamma_A: the actor terms' weight gamma_A^t", "unit"),
-    Knob("gamma_critic", None, float, "gamma_C: the critic's discount", "unit",
-         none="the algorithm's: 0.99, 1 for ppo_fhtd"),  # fmt: skip
-    Knob("gamma", None, float, "the objective's discount, of the discounted-return metric", "unit",
-         none="gamma_critic"),  # fmt: skip
-    Knob("horizon", 1, int, "H: PPO-FHTD's horizon, the head it reads", ">= 1"),
-    Knob("fhtd_param", 1, int, "PPO-FHTD's parameterisation: 1 trains heads 1..H, 2 every head", "1 or 2"),
-    Knob("n_extra", 0, int, "N: PPO-TD-Ex's extra transitions per step", ">= 0"),
-    Knob("lr_actor", 3e-4, float, "alpha_A: the actor's learning rate", "positive", names_config=False),
-    Knob("critic_lr_ratio", 3.0, float, "beta: the critic's learning rate over the actor's", "positive",
-         names_config=False),  # fmt: skip
-    Knob("flip_t0", None, int, "the reward flip's step t0 (envs.flip_step(gamma) is the paper's)", ">= 0",
-         none="no flip"),  # fmt: skip
-    Knob("td_ex_branch", "paper", str, "where ppo_td_ex's successors start: paper (S_t, the same t) or reference "
-         "(the state after the main step, t = 0)", choices=TD_EX_BRANCHES),  # fmt: skip
-    Knob("actor_weighting", None, str, "the main actor term's per-sample weight (dis_ppo may take any)",
-         choices=ACTOR_WEIGHTINGS, none="the algorithm's: discount for dis_ppo and aux_ppo, none otherwise"),  # fmt: skip
-    Knob("gae_lambda", 0.0, float, "GAE's lambda of the actor's advantage (0: the one-step TD error)", "unit"),
-    Knob("kl_threshold", 1.5 * 0.01, float, "the KL gate: an actor step is skipped above this approximate KL "
-         "(the reference's 1.5 x 0.01; the paper says 0.01)", "positive"),  # fmt: skip
-    Knob("clip_epsilon", 0.2, float, "PPO's clipping range epsilon", "positive"),
-)
-HPARAM_KNOBS = {k.name: k for k in KNOBS}
-HPARAM_KWARGS = tuple(HPARAM_KNOBS)  # `hparams`' keywords (and `dj.run`'s besides the static options)
-HPARAM_DEFAULTS = {k.name: k.default for k in KNOBS}
+def knob(default: Any, kind: type, help: str, bound: str | None = None, **options: Any) -> Any:
+    """A field of `HParams` that a user gives, declared once (`Knob`): rejax's `struct.field` with metadata."""
+    return struct.field(metadata={"knob": Knob(default, kind, help, bound, **options)})
 
 
 @struct.dataclass
 class HParams:
     """Traced hyper-parameters of one run (or, stacked, of a grid of runs).
 
-    `gamma_actor` weights the actor terms by `gamma_actor**t` (DisPPO: the
-    whole loss; AuxPPO: `gamma**t` on the main head, `1 - gamma**t` on the aux
-    head); `gamma` is the objective's discount, used for the discounted-return
-    metric.  `horizon` and `fhtd_param` matter only for PPO-FHTD, `n_extra`
-    and `td_ex_branch` (an index of `TD_EX_BRANCHES`) only for PPO-TD-Ex.
-    `actor_weighting` (an index of `ACTOR_WEIGHTINGS`) is the main actor term's
-    weight.  `flip_t0` is the reward flip step (`envs.NO_FLIP`: none).
+    A field declared with `knob` is a hyper-parameter a user gives (`KNOBS`): a new one is one line here
+    and its use.  `gamma_actor` weights the actor terms by `gamma_actor**t` (DisPPO: the whole loss;
+    AuxPPO: `gamma**t` on the main head, `1 - gamma**t` on the aux head); `gamma` is the objective's
+    discount, used for the discounted-return metric.  `horizon` and `fhtd_param` matter only for
+    PPO-FHTD, `n_extra` and `td_ex_branch` (an index of `TD_EX_BRANCHES`) only for PPO-TD-Ex.
+    `actor_weighting` (an index of `ACTOR_WEIGHTINGS`) is the main actor term's weight.  `flip_t0` is the
+    reward flip step (`envs.NO_FLIP`: none).
 
-    `critic_target` (an index of `CRITIC_TARGETS`), `aux_head` (1: the aux term
-    joins the actor loss) and `advantage_discount` (the `gamma` of the actor's
-    `delta_t(gamma)`) are the algorithm's row of `VARIANTS` (`variants.traced_fields`):
-    the core reads them, never `algorithm`, which names the row for reports.
+    `algorithm` (an index of `ALGORITHMS`) names the run's row of `VARIANTS`, for reports; `critic_target`
+    (an index of `CRITIC_TARGETS`), `aux_head` (1: the aux term joins the actor loss) and
+    `advantage_discount` (the `gamma` of the actor's `delta_t(gamma)`) are that row (`variants.traced_fields`):
+    the core reads them, never `algorithm`.  The fields' order is the results table's column order.
     """
 
     algorithm: jax.Array
-    gamma_actor: jax.Array
-    gamma_critic: jax.Array
-    gamma: jax.Array
-    horizon: jax.Array
-    fhtd_param: jax.Array
-    n_extra: jax.Array
-    lr_actor: jax.Array
-    critic_lr_ratio: jax.Array
-    flip_t0: jax.Array
-    gae_lambda: jax.Array
-    kl_threshold: jax.Array
-    clip_epsilon: jax.Array
-    actor_weighting: jax.Array
-    td_ex_branch: jax.Array
+    gamma_actor: jax.Array = knob(1.0, float, "gamma_A: the actor terms' weight gamma_A^t", "unit")
+    gamma_critic: jax.Array = knob(None, float, "gamma_C: the critic's discount", "unit",
+                                   none="the algorithm's: 0.99, 1 for ppo_fhtd")  # fmt: skip
+    gamma: jax.Array = knob(None, float, "the objective's discount, of the discounted-return metric", "unit",
+                            none="gamma_critic")  # fmt: skip
+    horizon: jax.Array = knob(1, int, "H: PPO-FHTD's horizon, the head it reads", ">= 1")
+    fhtd_param: jax.Array = knob(1, int, "PPO-FHTD's parameterisation: 1 trains heads 1..H, 2 every head", "1 or 2")
+    n_extra: jax.Array = knob(0, int, "N: PPO-TD-Ex's extra transitions per step", ">= 0")
+    lr_actor: jax.Array = knob(3e-4, float, "alpha_A: the actor's learning rate", "positive", names_config=False)
+    critic_lr_ratio: jax.Array = knob(3.0, float, "beta: the critic's learning rate over the actor's", "positive",
+                                      names_config=False)  # fmt: skip
+    flip_t0: jax.Array = knob(None, int, "the reward flip's step t0 (envs.flip_step(gamma) is the paper's)", ">= 0",
+                              none="no flip")  # fmt: skip
+    gae_lambda: jax.Array = knob(0.0, float, "GAE's lambda of the actor's advantage (0: the one-step TD error)",
+                                 "unit")  # fmt: skip
+    kl_threshold: jax.Array = knob(1.5 * 0.01, float, "the KL gate: an actor step is skipped above this approximate "
+                                   "KL (the reference's 1.5 x 0.01; the paper says 0.01)", "positive")  # fmt: skip
+    clip_epsilon: jax.Array = knob(0.2, float, "PPO's clipping range epsilon", "positive")
+    actor_weighting: jax.Array = knob(None, str, "the main actor term's per-sample weight (dis_ppo may take any)",
+                                      choices=ACTOR_WEIGHTINGS,
+                                      none="the algorithm's: discount for dis_ppo and aux_ppo, none otherwise")  # fmt: skip
+    td_ex_branch: jax.Array = knob("paper", str, "where ppo_td_ex's successors start: paper (S_t, the same t) or "
+                                   "reference (the state after the main step, t = 0)", choices=TD_EX_BRANCHES)  # fmt: skip
     critic_target: jax.Array
     aux_head: jax.Array
     advantage_discount: jax.Array
@@ -261,6 +245,12 @@ class HParams:
         return self.lr_actor * self.critic_lr_ratio
 
 
+# The hyper-parameters a user gives (`hparams`' keywords, `dj.run`'s besides the static options, the flags).
+KNOBS = tuple(dataclasses.replace(f.metadata["knob"], name=f.name) for f in dataclasses.fields(HParams)
+              if "knob" in f.metadata)  # fmt: skip
+HPARAM_KNOBS = {k.name: k for k in KNOBS}
+HPARAM_KWARGS = tuple(HPARAM_KNOBS)
+HPARAM_DEFAULTS = {k.name: k.default for k in KNOBS}
 HPARAM_FIELDS = tuple(f.name for f in dataclasses.fields(HParams))
 # What the algorithm's name says in a results table: its row's critic target and aux head.
 ROW_ONLY_FIELDS = ("critic_target", "aux_head")

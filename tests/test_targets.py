@@ -1,5 +1,8 @@
 """SPEC §4 numerics against hand-derived values: returns, TD targets, FHTD shift, gamma^t weights."""
 
+import inspect
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,7 +10,7 @@ import pytest
 
 import discount_jax as dj
 from discount_jax import config as cfg
-from discount_jax import losses, targets
+from discount_jax import losses, targets, variants
 
 
 def test_mc_return_bootstraps_from_last_value_and_stops_at_terminals():
@@ -173,6 +176,28 @@ def test_bad_hyper_parameters_raise(kwargs, match):
     algorithm = kwargs.pop("algorithm", "ppo")
     with pytest.raises(ValueError, match=match):
         dj.hparams(algorithm, **kwargs)
+
+
+# A value each bound of `config.BOUNDS` refuses: a new bound needs one here.
+OUTSIDE = {"unit": 1.5, "positive": 0.0, "1 or 2": 3, ">= 1": 0, ">= 0": -1}
+
+
+def test_every_declared_hyper_parameter_is_checked_by_its_bound_and_defaults_as_declared():
+    # HParams' fields: the algorithm, the declared knobs (`hparams`' keywords, in order) and the variant row's.
+    row = dj.hparams("ppo")
+    assert set(cfg.HPARAM_FIELDS) == {"algorithm", *cfg.HPARAM_KWARGS, *variants.traced_fields(variants.VARIANTS["ppo"], 0.99)}
+    assert tuple(inspect.signature(dj.hparams).parameters)[1:] == cfg.HPARAM_KWARGS
+    assert set(OUTSIDE) == set(cfg.BOUNDS)
+    for knob in cfg.KNOBS:
+        same = dj.hparams("ppo", **{knob.name: knob.default})  # the declared default is `hparams`' own
+        assert all(np.array_equal(getattr(same, f), getattr(row, f)) for f in cfg.HPARAM_FIELDS), knob.name
+        if knob.bound is None:
+            assert knob.choices and cfg.NAMED_FIELDS[knob.name] == knob.choices
+            continue
+        bad = OUTSIDE[knob.bound]
+        dtype = np.int32 if knob.name in cfg.INT_FIELDS else np.float32
+        with pytest.raises(ValueError, match=re.escape(f"{knob.name} = {bad} is not allowed: {knob.allowed}")):
+            dj.check_hparams(row.replace(**{knob.name: np.asarray(bad, dtype)}))
 
 
 def test_bounds_from_the_static_config_and_inside_stacked_grids():
