@@ -159,8 +159,9 @@ class Knob:
 
     `kind` is what the user gives (float, int, or str for a name of `choices`, which the run holds as the
     name's index); `bound` a key of `BOUNDS` (`check_hparams` applies it to every run); `none`, where the
-    default is None, what None means; `names_config`: whether the value tells one configuration from
-    another in a report (the learning rates do not: a sweep searches them).  `name` is its field's.
+    default is None, what None means; `searched`: a sweep searches it (the learning rates), so it does not
+    tell one configuration from another (the report's configuration columns are the others).  `name` is its
+    field's.
     """
 
     default: Any
@@ -169,7 +170,7 @@ class Knob:
     bound: str | None = None
     choices: tuple[str, ...] = ()
     none: str = ""
-    names_config: bool = True
+    searched: bool = False
     name: str = ""
 
     def __post_init__(self) -> None:
@@ -221,9 +222,9 @@ class HParams:
     horizon: jax.Array = knob(1, int, "H: PPO-FHTD's horizon, the head it reads", ">= 1")
     fhtd_param: jax.Array = knob(1, int, "PPO-FHTD's parameterisation: 1 trains heads 1..H, 2 every head", "1 or 2")
     n_extra: jax.Array = knob(0, int, "N: PPO-TD-Ex's extra transitions per step", ">= 0")
-    lr_actor: jax.Array = knob(3e-4, float, "alpha_A: the actor's learning rate", "positive", names_config=False)
+    lr_actor: jax.Array = knob(3e-4, float, "alpha_A: the actor's learning rate", "positive", searched=True)
     critic_lr_ratio: jax.Array = knob(3.0, float, "beta: the critic's learning rate over the actor's", "positive",
-                                      names_config=False)  # fmt: skip
+                                      searched=True)  # fmt: skip
     flip_t0: jax.Array = knob(None, int, "the reward flip's step t0 (envs.flip_step(gamma) is the paper's)", ">= 0",
                               none="no flip")  # fmt: skip
     gae_lambda: jax.Array = knob(0.0, float, "GAE's lambda of the actor's advantage (0: the one-step TD error)",
@@ -251,6 +252,7 @@ KNOBS = tuple(dataclasses.replace(f.metadata["knob"], name=f.name) for f in data
 HPARAM_KNOBS = {k.name: k for k in KNOBS}
 HPARAM_KWARGS = tuple(HPARAM_KNOBS)
 HPARAM_DEFAULTS = {k.name: k.default for k in KNOBS}
+SEARCHED = tuple(k.name for k in KNOBS if k.searched)  # the learning rates: a sweep's stage plan sets them per run
 HPARAM_FIELDS = tuple(f.name for f in dataclasses.fields(HParams))
 # What the algorithm's name says in a results table: its row's critic target and aux head.
 ROW_ONLY_FIELDS = ("critic_target", "aux_head")

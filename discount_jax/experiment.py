@@ -98,7 +98,7 @@ SCALES = {
         chunk_iterations=2,
     ),
     # The paper: 2M steps, 30 seeds, the full search with 3 seeds per combination. 2M is not a multiple
-    # of the 2048-step rollout; we run the 977 whole iterations that reach it (2,000,896 steps).
+    # of the 2048-step rollout; we run the 977 whole iterations that reach it (`PAPER_STEPS`).
     "paper": Scale(total_steps=PAPER_STEPS, seeds=30, search_seeds=3, lr_grid=PAPER_LR_GRID, chunk_iterations=25),
     # The paper's protocol except 16 envs per run (128 steps each per iteration): the same 2,048 transitions
     # per iteration and 977 iterations, 1/16 of the sequential env steps. NOT the paper's one-env protocol.
@@ -111,10 +111,11 @@ SCALES = {
                         chunk_iterations=5),
 }
 # Scales whose protocol is not the paper's (a result at one of them is labelled so).
-NOT_PAPER_PROTOCOL = {"tiny": "2,048 steps, a 2-pair search, 2 seeds: a smoke test, not a result",
-                      "gpu-small": "16,384 steps, a 2-pair search, 5 seeds",
-                      "fast": "16 envs per run (the paper runs one)",
-                      "paper-500k": "the paper's one-env protocol at 501,760 steps per run (the paper: 2,000,896)"}
+NOT_PAPER_PROTOCOL = {"tiny": f"{SCALES['tiny'].total_steps:,} steps, a 2-pair search, 2 seeds: a smoke test, not a result",
+                      "gpu-small": f"{SCALES['gpu-small'].total_steps:,} steps, a 2-pair search, 5 seeds",
+                      "fast": f"{SCALES['fast'].num_envs} envs per run (the paper runs one)",
+                      "paper-500k": f"the paper's one-env protocol at {PAPER_500K_STEPS:,} steps per run (the paper: "
+                                    f"{PAPER_STEPS:,})"}  # fmt: skip
 
 
 def with_options(scale: Scale, *, envs_per_run: int = 1, env: envs.EnvConfig | None = None,

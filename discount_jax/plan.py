@@ -70,8 +70,8 @@ def plan_stage(
 
 
 # The table's float hyper-parameters that come from the traced float32 arrays (`hparams_table`); the learning
-# rates come from the plan's own values.
-TRACED_FLOATS = tuple(n for n in cfg.HPARAM_FIELDS if n not in (*cfg.INT_FIELDS, "lr_actor", "critic_lr_ratio"))
+# rates (`cfg.SEARCHED`) come from the plan's own values.
+TRACED_FLOATS = tuple(n for n in cfg.HPARAM_FIELDS if n not in (*cfg.INT_FIELDS, *cfg.SEARCHED))
 
 
 def read_stage_table(path) -> pd.DataFrame:
@@ -96,7 +96,7 @@ def stage_table(plan: StagePlan, metrics: dict[str, np.ndarray], diverged_at: np
     """
     n_runs, n_iter = next(iter(metrics.values())).shape
     runs = plan.runs.copy()
-    params = pd.DataFrame(cfg.hparams_table(plan.hparams)).drop(columns=["lr_actor", "critic_lr_ratio"])
+    params = pd.DataFrame(cfg.hparams_table(plan.hparams)).drop(columns=list(cfg.SEARCHED))  # the plan's own
     runs = pd.concat([runs.reset_index(drop=True), params], axis=1)
     runs["diverged_at"] = np.where(diverged_at >= 0, diverged_at + 1, -1)  # 1-based iteration, -1: never
     runs.insert(0, "stage", plan.stage)

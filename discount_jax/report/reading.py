@@ -57,11 +57,13 @@ MEASURE_TEXT = {
     "area": "the area under the 10-episode curve: its mean over the run's iterations",
 }
 
-# Hyper-parameter columns that name a configuration (`config.Knob.names_config`), and the value each takes where a
-# table lacks it (its declared default; those of None, the gammas, the flip and the weighting, are resolved below).
-IDENTITY = ("algorithm", *(k.name for k in cfg.KNOBS if k.names_config))
-FLOAT_DEFAULTS = {k.name: k.default for k in cfg.KNOBS if k.names_config and k.kind is float and k.default is not None}
-INT_DEFAULTS = {k.name: k.default for k in cfg.KNOBS if k.names_config and k.kind is int and k.default is not None}
+# Hyper-parameter columns that name a configuration (every declared one a sweep does not search), and the value each
+# takes where a table lacks it (its declared default; those of None, the gammas, the flip and the weighting, are
+# resolved below).
+NAMING = tuple(k for k in cfg.KNOBS if not k.searched)
+IDENTITY = ("algorithm", *(k.name for k in NAMING))
+FLOAT_DEFAULTS = {k.name: k.default for k in NAMING if k.kind is float and k.default is not None}
+INT_DEFAULTS = {k.name: k.default for k in NAMING if k.kind is int and k.default is not None}
 NO_FLIP = -1  # flip_t0 of a run without a flip, in the report's tables
 DEFAULT_BRANCH = cfg.HPARAM_DEFAULTS["td_ex_branch"]
 RUN_KEYS = ("stage", "task", "config", "flip", "seed", "lr_actor", "critic_lr_ratio")

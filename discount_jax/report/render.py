@@ -172,7 +172,7 @@ def _to_supply(part: PartResult) -> str:
     p = part.part
     if p.scenario == MRP:
         return "To supply it: `discount-jax mrp --out results/mrp --trials 10000`."
-    protocol = ("at one env per run (the `paper` scale gives the paper's full 2,000,896 steps)" if p.one_env
+    protocol = (f"at one env per run (the `paper` scale gives the paper's full {exp_mod.PAPER_STEPS:,} steps)" if p.one_env
                 else "at any envs per run")  # fmt: skip
     missing = f" on {', '.join(part.missing)}" if part.missing and len(part.missing) < len(p.units) else ""
     return (f"To supply it{missing}: experiment{'s' if len(p.experiments) > 1 else ''} "
