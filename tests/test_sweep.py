@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 
 import discount_jax as dj
-from discount_jax import checkpoints, cli, envs, experiment as E, merge, plan, programs, resume, runner, selection, sweep
+from discount_jax import api, checkpoints, cli, envs, experiment as E, merge, plan, programs, resume, runner, selection, sweep
 
 EXPERIMENT_FILE = textwrap.dedent(
     """
@@ -187,7 +187,7 @@ KILLED_EXPERIMENT = textwrap.dedent(
 )
 
 
-def test_a_checkpoint_of_an_earlier_version_resumes_to_that_version_s_results(tmp_path, capsys):
+def test_a_checkpoint_of_an_earlier_version_resumes_to_that_version_s_results(tmp_path, capsys, monkeypatch):
     # `probe-sweep-killed.tar.xz`: this experiment at SCALE, killed after the search's chunk 2 by the code as it
     # was before the hyper-parameters were declared in one place (its checkpoint after chunk 2, its sweep.json);
     # `-results.csv` that code's uninterrupted results. Its train state and identity must still resume there.
@@ -206,6 +206,18 @@ def test_a_checkpoint_of_an_earlier_version_resumes_to_that_version_s_results(tm
     # Its last two chunks and final stage run here, whose code generation may round differently from the machine
     # that wrote the fixture (conftest): the same values to float32 rounding.
     pd.testing.assert_frame_equal(pd.read_csv(out / "results.csv"), before, rtol=1e-4, atol=1e-6)
+    # `dj.run` drives the sweep's program: at the stage's chunk length, its run of the final stage's configuration,
+    # learning rates and seed is the program the stage compiled (from the cache, compiled again by nothing), and
+    # its values that stage's.
+    final = table[table.stage == "final"]
+    lr, ratio = final.lr_actor.iloc[0], final.critic_lr_ratio.iloc[0]
+    monkeypatch.setattr(api, "PROGRESS_CHUNK", SCALE.chunk_iterations)
+    compiled = len(programs.PROGRAMS)
+    alone = dj.run("probe", seeds=[int(final.seed.iloc[0])], gamma_critic=0.9, lr_actor=lr, critic_lr_ratio=ratio,
+                   total_steps=SCALE.total_steps, rollout_length=SCALE.rollout_length,
+                   num_minibatches=SCALE.num_minibatches, epochs=SCALE.epochs)  # fmt: skip
+    assert (alone.lr_actor == lr).all() and len(alone) == len(final) == 4 and len(programs.PROGRAMS) == compiled
+    np.testing.assert_array_equal(alone[NUMERIC].to_numpy(np.float64), final[NUMERIC].to_numpy(np.float64))
 
 
 def _tree(directory):
