@@ -1,4 +1,5 @@
-"""A stage's compiled program on the devices: its inputs sharded over the run axis, compiled once per shape.
+"""A program of runs on the devices (a sweep's stage, `dj.run`'s seeds): its inputs sharded over the run axis,
+compiled once per shape.
 
 The run axis is sharded over all devices (`jax.sharding`), padded to a multiple of the device count with
 copies of run 0 whose results are dropped.  A stage's program is `vmap` of the trainer over its runs,
