@@ -110,9 +110,16 @@ SCALES = {
     "paper-500k": Scale(total_steps=PAPER_500K_STEPS, seeds=30, search_seeds=3, lr_grid=PAPER_LR_GRID,
                         chunk_iterations=5),
 }
+
+
+def _small(name: str) -> str:
+    """A small scale's size, as its results are labelled: '2,048 steps, a 2-pair search, 2 seeds'."""
+    s = SCALES[name]
+    return f"{s.total_steps:,} steps, a {len(s.lr_grid)}-pair search, {s.seeds} seeds"
+
+
 # Scales whose protocol is not the paper's (a result at one of them is labelled so).
-NOT_PAPER_PROTOCOL = {"tiny": f"{SCALES['tiny'].total_steps:,} steps, a 2-pair search, 2 seeds: a smoke test, not a result",
-                      "gpu-small": f"{SCALES['gpu-small'].total_steps:,} steps, a 2-pair search, 5 seeds",
+NOT_PAPER_PROTOCOL = {"tiny": f"{_small('tiny')}: a smoke test, not a result", "gpu-small": _small("gpu-small"),
                       "fast": f"{SCALES['fast'].num_envs} envs per run (the paper runs one)",
                       "paper-500k": f"the paper's one-env protocol at {PAPER_500K_STEPS:,} steps per run (the paper: "
                                     f"{PAPER_STEPS:,})"}  # fmt: skip
