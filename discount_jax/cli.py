@@ -76,15 +76,16 @@ def _task_kwargs(text: str) -> tuple[tuple[str, object], ...]:
     """`NAME=VALUE,...` -> pairs, each value a Python literal (`length=8`)."""
     import ast
 
+    bad = argparse.ArgumentTypeError(f"expected NAME=VALUE,... with Python literals, got {text!r}")
     pairs = []
     for item in (i for i in text.split(",") if i.strip()):
-        name, sep, value = item.partition("=")
+        name, sep, value = (part.strip() for part in item.partition("="))
+        if not sep or not name:
+            raise bad
         try:
-            pairs.append((name.strip(), ast.literal_eval(value.strip())))
+            pairs.append((name, ast.literal_eval(value)))
         except (ValueError, SyntaxError):
-            raise argparse.ArgumentTypeError(f"expected NAME=VALUE,... with Python literals, got {text!r}") from None
-        if not sep or not name.strip():
-            raise argparse.ArgumentTypeError(f"expected NAME=VALUE,... with Python literals, got {text!r}")
+            raise bad from None
     return tuple(pairs)
 
 
