@@ -70,7 +70,7 @@ class StaticConfig:
     hidden_sizes: tuple[int, ...] = _size((64, 64), "the actor's and critic's hidden layer widths", kind=tuple)
     h_max: int = _size(0, "FHTD heads of the program (0: no PPO-FHTD run)", minimum=0, derived=True)
     n_max: int = _size(0, "TD-Ex successors per step of the program (0: no PPO-TD-Ex run)", minimum=0, derived=True)
-    flip: bool = _size(False, "whether the program's runs may flip their rewards", kind=bool, derived=True)
+    flip: bool = False
     episode_window: int = _size(100, "the last completed episodes that episode_return averages")
     metric_window: int = _size(10, "the last completed episodes that the learning curves average")
     warp_runs: int = _size(1, "on warp: the runs the program vmaps over (sizes its shared contact buffer)", derived=True)

@@ -141,12 +141,12 @@ def _train_parser():
 
 def test_every_keyword_dj_run_takes_is_a_flag_of_train():
     # dj.run's own keywords, the declared hyper-parameters, StaticConfig's fields and the env's: each is a flag of
-    # `train` with the keyword as its dest, except the sizes `dj.run` derives from the run unless told otherwise
-    # (declared `derived`) and warp's world count (StaticConfig refuses it: warp_runs sizes it).
+    # `train` with the keyword as its dest (`flip`: --flip, at the paper's t0), except the sizes `dj.run` derives
+    # from the run unless told otherwise (declared `derived`) and warp's world count (StaticConfig refuses it).
     keywords = {n for n in inspect.signature(dj.run).parameters if n != "options"}
     keywords |= {*cfg.HPARAM_KWARGS, *api.STATIC_FIELDS}
     derived = {name for name, field in cfg.SIZE_FIELDS.items() if field.metadata["derived"]}
-    assert derived == {"h_max", "n_max", "flip", "warp_runs"}
+    assert derived == {"h_max", "n_max", "warp_runs"}
     dests = {action.dest for action in _train_parser()._actions} | {"progress"}  # --no-progress
     assert "no_progress" in dests and {"gae_lambda", "kl_threshold", "clip_epsilon"} <= dests
     assert sorted(keywords - derived - {"warp_worlds"} - dests) == []
