@@ -16,7 +16,7 @@ from discount_jax import envs
 from discount_jax.checks import check_int
 
 ALL_TASKS = envs.MUJOCO_TASKS
-BASE_LR = 3e-4
+BASE_LR = cfg.HPARAM_DEFAULTS["lr_actor"]  # the paper's alpha_A, which its search scales
 # The paper's learning-rate search: alpha_A in {0.125, ..., 2} x 3e-4, beta in {1, 3}.
 PAPER_LR_GRID = tuple((a * BASE_LR, b) for a in (0.125, 0.25, 0.5, 1.0, 2.0) for b in (1.0, 3.0))
 PAPER_STEPS = cfg.PAPER_STEPS
@@ -65,10 +65,10 @@ class Scale:
     seeds: int
     search_seeds: int
     lr_grid: tuple[tuple[float, float], ...]
-    rollout_length: int = 2048
-    num_minibatches: int = 32
-    epochs: int = 10
-    num_envs: int = 1
+    rollout_length: int = cfg.SIZE_FIELDS["rollout_length"].default  # the trainer's loop sizes: `cfg.LOOP_SIZES`
+    num_minibatches: int = cfg.SIZE_FIELDS["num_minibatches"].default
+    epochs: int = cfg.SIZE_FIELDS["epochs"].default
+    num_envs: int = cfg.SIZE_FIELDS["num_envs"].default
     chunk_iterations: int = 10
     checkpoint_every: int = 1  # chunks
     env: envs.EnvConfig = envs.EnvConfig()  # the paper's env unless an option says otherwise (envs.EnvConfig)
@@ -78,10 +78,7 @@ class Scale:
             raise ValueError(f"env must be an envs.EnvConfig, got {self.env!r}")
 
     def static_options(self) -> dict[str, Any]:
-        return dict(
-            total_steps=self.total_steps, rollout_length=self.rollout_length, num_minibatches=self.num_minibatches,
-            epochs=self.epochs, num_envs=self.num_envs, env=self.env,
-        )  # fmt: skip
+        return dict(total_steps=self.total_steps, env=self.env, **{name: getattr(self, name) for name in cfg.LOOP_SIZES})
 
     def values(self) -> dict[str, Any]:
         """The fields by name, the env's flat among them (what a sweep's identity records)."""
@@ -101,7 +98,7 @@ SCALES = {
         chunk_iterations=2,
     ),
     # The paper: 2M steps, 30 seeds, the full search with 3 seeds per combination. 2M is not a multiple
-    # of the 2048-step rollout; we run the 977 whole iterations that reach it (2,000,896 steps).
+    # of the 2048-step rollout; we run the 977 whole iterations that reach it (`PAPER_STEPS`).
     "paper": Scale(total_steps=PAPER_STEPS, seeds=30, search_seeds=3, lr_grid=PAPER_LR_GRID, chunk_iterations=25),
     # The paper's protocol except 16 envs per run (128 steps each per iteration): the same 2,048 transitions
     # per iteration and 977 iterations, 1/16 of the sequential env steps. NOT the paper's one-env protocol.
@@ -113,11 +110,19 @@ SCALES = {
     "paper-500k": Scale(total_steps=PAPER_500K_STEPS, seeds=30, search_seeds=3, lr_grid=PAPER_LR_GRID,
                         chunk_iterations=5),
 }
+
+
+def _small(name: str) -> str:
+    """A small scale's size, as its results are labelled: '2,048 steps, a 2-pair search, 2 seeds'."""
+    s = SCALES[name]
+    return f"{s.total_steps:,} steps, a {len(s.lr_grid)}-pair search, {s.seeds} seeds"
+
+
 # Scales whose protocol is not the paper's (a result at one of them is labelled so).
-NOT_PAPER_PROTOCOL = {"tiny": "2,048 steps, a 2-pair search, 2 seeds: a smoke test, not a result",
-                      "gpu-small": "16,384 steps, a 2-pair search, 5 seeds",
-                      "fast": "16 envs per run (the paper runs one)",
-                      "paper-500k": "the paper's one-env protocol at 501,760 steps per run (the paper: 2,000,896)"}
+NOT_PAPER_PROTOCOL = {"tiny": f"{_small('tiny')}: a smoke test, not a result", "gpu-small": _small("gpu-small"),
+                      "fast": f"{SCALES['fast'].num_envs} envs per run (the paper runs one)",
+                      "paper-500k": f"the paper's one-env protocol at {PAPER_500K_STEPS:,} steps per run (the paper: "
+                                    f"{PAPER_STEPS:,})"}  # fmt: skip
 
 
 def with_options(scale: Scale, *, envs_per_run: int = 1, env: envs.EnvConfig | None = None,

@@ -38,11 +38,11 @@ def static_for(experiment: exp_mod.Experiment, scale: exp_mod.Scale, task: str) 
     """Shapes of a task's program: `h_max`/`n_max` from its largest horizon (FHTD targets) and extra count."""
     h_max = n_max = 0
     for config in experiment.configs:
-        options = dict(config.options)
+        options = {**cfg.HPARAM_DEFAULTS, **dict(config.options)}
         row = variants.variant(config.algorithm)
-        h_max = max(h_max, variants.fhtd_heads(row, options.get("horizon", 1), options.get("fhtd_param", 1)))
+        h_max = max(h_max, variants.fhtd_heads(row, options["horizon"], options["fhtd_param"]))
         if row.extra_transitions:
-            n_max = max(n_max, options.get("n_extra", 0))
+            n_max = max(n_max, options["n_extra"])
     return cfg.StaticConfig(task=task, h_max=h_max, n_max=n_max, **scale.static_options())
 
 
@@ -70,8 +70,8 @@ def plan_stage(
 
 
 # The table's float hyper-parameters that come from the traced float32 arrays (`hparams_table`); the learning
-# rates come from the plan's own values.
-TRACED_FLOATS = tuple(n for n in cfg.HPARAM_FIELDS if n not in (*cfg.INT_FIELDS, "lr_actor", "critic_lr_ratio"))
+# rates (`cfg.SEARCHED`) come from the plan's own values.
+TRACED_FLOATS = tuple(n for n in cfg.HPARAM_FIELDS if n not in (*cfg.INT_FIELDS, *cfg.SEARCHED))
 
 
 def read_stage_table(path) -> pd.DataFrame:
@@ -96,7 +96,7 @@ def stage_table(plan: StagePlan, metrics: dict[str, np.ndarray], diverged_at: np
     """
     n_runs, n_iter = next(iter(metrics.values())).shape
     runs = plan.runs.copy()
-    params = pd.DataFrame(cfg.hparams_table(plan.hparams)).drop(columns=["lr_actor", "critic_lr_ratio"])
+    params = pd.DataFrame(cfg.hparams_table(plan.hparams)).drop(columns=list(cfg.SEARCHED))  # the plan's own
     runs = pd.concat([runs.reset_index(drop=True), params], axis=1)
     runs["diverged_at"] = np.where(diverged_at >= 0, diverged_at + 1, -1)  # 1-based iteration, -1: never
     runs.insert(0, "stage", plan.stage)
