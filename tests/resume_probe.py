@@ -38,7 +38,7 @@ STOP_AFTER = ("probe-final", 1)  # chunks of one iteration: the final stage's ch
 if __name__ == "__main__":
     full = sys.argv[2:] == ["full"]
     try:
-        sweep.run_sweep(EXPERIMENT, "tiny", sys.argv[1] + ("/full" if full else "/sweep"), scale=SCALE,
-                        progress=False, plot=False, stop_after=None if full else STOP_AFTER)  # fmt: skip
+        sweep.run_sweeps([EXPERIMENT], "tiny", sys.argv[1] + ("/full" if full else "/sweep"), scale=SCALE,
+                         progress=False, plot=False, stop_after=None if full else STOP_AFTER)  # fmt: skip
     except runner.SweepInterrupted as stop:
         print(stop)

@@ -286,7 +286,7 @@ def test_a_sweep_checkpointed_by_an_earlier_version_resumes_to_the_results_that_
     with tarfile.open(Path(__file__).parent / "data" / "resume-probe.tar.xz") as archive:
         archive.extractall(tmp_path, filter="data")
     out = tmp_path / "sweep"
-    sweep.run_sweep(resume_probe.EXPERIMENT, "tiny", out, scale=resume_probe.SCALE, progress=False, plot=False,
+    sweep.run_sweeps([resume_probe.EXPERIMENT], "tiny", out, scale=resume_probe.SCALE, progress=False, plot=False,
                     resume=True)  # fmt: skip
     assert "probe-final: resuming at chunk 2 of 4 (its checkpoint after chunk 1)" in capsys.readouterr().out
     resumed = pd.read_csv(out / "results.csv")
