@@ -490,6 +490,29 @@ def test_trainer_on_warp_is_sized_for_its_seeds_and_td_ex_branches():
 
 
 @pytest.mark.mujoco
+def test_td_ex_origins_chosen_per_run_on_warp_leave_the_shared_contact_buffer_alone(cheetah_rollout_on_warp):
+    # A sweep's runs each choose TD-Ex's branch origin (a traced switch, batched over runs): the per-world fields
+    # follow each run's switch, and the buffer all worlds share keeps no run axis, so the origins still branch.
+    env = cheetah_rollout_on_warp[0]
+
+    def origin_and_successors(key, from_reference):
+        state = env.reset(key)
+        nxt = env.step(state, jnp.full(env.action_size, 0.3))
+        origin = env.branch_origin(state, nxt, from_reference)
+        successors = env.branch(origin, jnp.stack([jnp.full(env.action_size, 0.5), jnp.zeros(env.action_size)]))
+        return state.obs, nxt.obs, origin, successors.obs
+
+    obs, nxt_obs, origin, successors = jax.jit(jax.vmap(origin_and_successors))(CHEETAH_KEYS, jnp.array([True, False]))
+    dist = origin.sim.pipeline_state._impl.contact__dist
+    assert dist.ndim == 1 and successors.shape == (2, 2, env.observation_size)
+    np.testing.assert_array_equal(origin.t, [0, 0])
+    np.testing.assert_array_equal(origin.obs[0, :-1], nxt_obs[0, :-1])  # the reference's: S_{t+1} at t = 0
+    np.testing.assert_array_equal(origin.obs[0, -1], 0.0)
+    np.testing.assert_array_equal(origin.obs[1], obs[1])  # the paper's: S_t
+    assert np.all(np.isfinite(successors))
+
+
+@pytest.mark.mujoco
 def test_slicing_a_batch_of_warp_states_keeps_the_shared_contact_buffer(cheetah_rollout_on_warp):
     # `bench` slices its start states per R: the per-world fields are cut, the buffer all worlds share is kept
     # whole (warp checks its size), and the sliced batch steps as the first envs of the full one do.

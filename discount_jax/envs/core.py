@@ -295,11 +295,15 @@ class Env:
         (`from_reference`): the state after the main step, i.e. `S_{t+1}` or, when that step ended
         the episode, the next episode's start, with `t = 0` (its oracle's `set_state` restarts the
         time-limit counter): the time feature reads 0, the time limit is a full episode away and
-        the flip (`t > t0`) is off.  Successors never reset, so neither state brings its pool.
+        the flip (`t > t0`) is off.  Successors never reset, so neither state brings its pool.  The switch
+        selects the per-world fields only: on warp the contact buffer all worlds share stays the one of `S_t`
+        (a select with a per-run switch would give it a run axis; each step's collision rebuilds it anyway).
         """
         paper, reference = state_t.without_pool(), state_tp1.without_pool()
         reference = self.at_time(reference, jnp.zeros_like(reference.t))
-        return jax.tree.map(lambda p, r: jnp.where(from_reference, r, p), paper, reference)
+        chosen = jax.tree.map(lambda p, r: jnp.where(from_reference, r, p), self.task.per_world(paper),
+                              self.task.per_world(reference))  # fmt: skip
+        return self.task.with_shared(chosen, paper)
 
     def branch(self, state: EnvState, actions: jax.Array) -> EnvState:
         """N successors of `S_t` (same `t`), one per row of `actions` [N, action_size].
