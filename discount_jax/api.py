@@ -118,9 +118,10 @@ def run(
 def _run_in_chunks(static: cfg.StaticConfig, hp: cfg.HParams, seeds: list[int], desc: str,
                    progress: bool) -> dict[str, np.ndarray]:  # fmt: skip
     """`train`'s metrics `[seed, iteration]`, in their own dtypes: the sweep's program (`runner.start`: one run
-    per seed, all of one configuration), driven chunk by chunk under a progress bar if `progress`."""
+    per seed), driven chunk by chunk under a progress bar if `progress`."""
     chunk = chunk_length(static.num_iterations, PROGRESS_CHUNK)
-    runs = runner.start(static, hp, seeds, chunk, name=desc, show=progress, sized=True, shared=True)
+    grid = cfg.stack_hparams([hp] * len(seeds))
+    runs = runner.start(static, grid, seeds, chunk, name=desc, show=progress, sized=True)
     with progress_bar(static.num_iterations, desc, progress, 0) as bar:
         for c in range(runs.n_chunks):
             runs.step(c, bar)

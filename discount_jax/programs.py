@@ -31,10 +31,9 @@ def mesh() -> Mesh:
     return Mesh(np.asarray(jax.devices()), ("runs",))
 
 
-def shard(tree, devices: Mesh, *, replicated: bool = False):
-    """Host arrays with a leading run axis -> global arrays sharded over the run axis (`replicated`: whole on
-    every device, as one configuration that every run shares)."""
-    sharding = NamedSharding(devices, PartitionSpec() if replicated else PartitionSpec("runs"))
+def shard(tree, devices: Mesh):
+    """Host arrays with a leading run axis -> global arrays sharded over the run axis."""
+    sharding = NamedSharding(devices, PartitionSpec("runs"))
 
     def put(x):
         x = np.asarray(x)
@@ -62,19 +61,17 @@ def pad_runs(tree, n_devices: int):
 
 
 def program(static: cfg.StaticConfig, chunk: int, hp, keys, *, name: str = "stage", n_runs: int | None = None,
-            show: bool = True, sized: bool = False, shared: bool = False):  # fmt: skip
+            show: bool = True, sized: bool = False):  # fmt: skip
     """The jitted init and the compiled chunk program, cached (`PROGRAMS`); returns them and the compile time.
 
     The compile time is 0 when cached.  The compile runs in a worker thread (`interrupts.in_thread`), so that
     a signal stops the sweep during it, and is announced with its size, its elapsed time while it runs and then
     its time (`progress.compiling`; `show=False`: nothing is said).  `sized`: on warp, `static` is sized for
-    its runs already (`program_static`).  `shared`: `hp` is one configuration that every run takes (`dj.run`'s
-    seeds), not stacked: the runs map over their keys alone, so what is computed from `hp` alone stays one
-    value (on warp, a select on a mapped one would map the contact buffer that every world shares).
+    its runs already (`program_static`).
     """
     n_padded = int(keys.shape[0])
     static = program_static(static, n_padded, len(jax.devices()), sized=sized)
-    cache_key = (static, chunk, n_padded, len(jax.devices()), shared)
+    cache_key = (static, chunk, n_padded, len(jax.devices()))
     size = f"{n_runs or n_padded} runs x {static.num_iterations} iterations (chunks of {chunk}), {static.task}"
     if cache_key in PROGRAMS:
         init, step, compiled = PROGRAMS[cache_key]
@@ -85,12 +82,11 @@ def program(static: cfg.StaticConfig, chunk: int, hp, keys, *, name: str = "stag
     # Every leaf of the inputs, state and metrics has the run axis first: shard it, so the
     # state a chunk returns has exactly the shardings the next chunk was compiled for.
     runs = NamedSharding(mesh(), PartitionSpec("runs"))
-    hp_axis, hp_sharding = (None, NamedSharding(mesh(), PartitionSpec())) if shared else (0, runs)
-    init = jax.jit(jax.vmap(trainer.init, in_axes=(hp_axis, 0)), in_shardings=(hp_sharding, runs), out_shardings=runs)
+    init = jax.jit(jax.vmap(trainer.init), in_shardings=(runs, runs), out_shardings=runs)
     donate = (0,) if jax.default_backend() != "cpu" else ()
     step = jax.jit(
-        jax.vmap(lambda s, h: trainer.run_iterations(s, h, chunk), in_axes=(0, hp_axis)),
-        in_shardings=(runs, hp_sharding), out_shardings=runs, donate_argnums=donate,
+        jax.vmap(lambda s, h: trainer.run_iterations(s, h, chunk)),
+        in_shardings=(runs, runs), out_shardings=runs, donate_argnums=donate,
     )  # fmt: skip
     start = time.perf_counter()
     with compiling(f"compiling {name}: {size}, on {len(jax.devices())} {jax.default_backend()} device(s)...", name,

@@ -83,24 +83,20 @@ class Runs:
                 for k, v in self.buffer.items()}  # fmt: skip
 
 
-def start(static, hparams, seeds, chunk: int, *, name: str, show: bool = True, sized: bool = False,
-          shared: bool = False) -> Runs:  # fmt: skip
-    """Runs of stacked `hparams` `[R]` (`shared`: one configuration for all), one per seed of `seeds`, compiled
-    for chunks of `chunk` iterations (`programs.program`: cached, sharded over the devices, on warp sized for
-    them) and initialised.
+def start(static, hparams, seeds, chunk: int, *, name: str, show: bool = True, sized: bool = False) -> Runs:
+    """Runs of stacked `hparams` `[R]`, one per seed of `seeds`, compiled for chunks of `chunk` iterations
+    (`programs.program`: cached, sharded over the devices, on warp sized for them) and initialised.
 
-    Both drivers start here: a sweep's stage (`run_stage`) and `dj.run` (its seeds share their
-    configuration).  `show`: announce the compile; `sized`: on warp, `static` is sized for the runs already
-    (`programs.program_static`).
+    Both drivers start here: a sweep's stage (`run_stage`) and `dj.run`.  `show`: announce the compile;
+    `sized`: on warp, `static` is sized for the runs already (`programs.program_static`).
     """
     n_runs = len(seeds)
     mesh = programs.mesh()
     keys = np.stack([np.asarray(jax.random.PRNGKey(int(s))) for s in seeds])
-    hp = programs.shard(hparams, mesh, replicated=True) if shared else programs.shard(
-        programs.pad_runs(hparams, mesh.size), mesh)  # fmt: skip
+    hp = programs.shard(programs.pad_runs(hparams, mesh.size), mesh)
     keys = programs.shard(programs.pad_runs(keys, mesh.size), mesh)
     init, step, compiled, compile_s = programs.program(static, chunk, hp, keys, name=name, n_runs=n_runs, show=show,
-                                                      sized=sized, shared=shared)  # fmt: skip
+                                                      sized=sized)
     state = init(hp, keys)
     padded = n_runs + (-n_runs) % mesh.size
     shapes = jax.eval_shape(step, state, hp)[1]

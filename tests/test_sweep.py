@@ -207,9 +207,9 @@ def test_a_checkpoint_of_an_earlier_version_resumes_to_that_version_s_results(tm
     # Its last two chunks and final stage run here, whose code generation may round differently from the machine
     # that wrote the fixture (conftest): the same values to float32 rounding.
     pd.testing.assert_frame_equal(pd.read_csv(out / "results.csv"), before, rtol=1e-4, atol=1e-6)
-    # `dj.run` drives the sweep's program, its one configuration shared by its seeds (a program of its own, so to
-    # float32 rounding: conftest): its run of the final stage's configuration, learning rates and seed is that
-    # stage's run.
+    # `dj.run` drives the sweep's program: at the stage's chunk length, its run of the final stage's configuration,
+    # learning rates and seed is the program the stage compiled (from the cache, compiled again by nothing), and
+    # its values that stage's.
     final = table[table.stage == "final"]
     lr, ratio = final.lr_actor.iloc[0], final.critic_lr_ratio.iloc[0]
     monkeypatch.setattr(api, "PROGRESS_CHUNK", SCALE.chunk_iterations)
@@ -217,9 +217,8 @@ def test_a_checkpoint_of_an_earlier_version_resumes_to_that_version_s_results(tm
     alone = dj.run("probe", seeds=[int(final.seed.iloc[0])], gamma_critic=0.9, lr_actor=lr, critic_lr_ratio=ratio,
                    total_steps=SCALE.total_steps, rollout_length=SCALE.rollout_length,
                    num_minibatches=SCALE.num_minibatches, epochs=SCALE.epochs)  # fmt: skip
-    assert (alone.lr_actor == lr).all() and len(alone) == len(final) == 4 and len(programs.PROGRAMS) == compiled + 1
-    np.testing.assert_allclose(alone[NUMERIC].to_numpy(np.float64), final[NUMERIC].to_numpy(np.float64), rtol=1e-4,
-                               atol=1e-6)  # fmt: skip
+    assert (alone.lr_actor == lr).all() and len(alone) == len(final) == 4 and len(programs.PROGRAMS) == compiled
+    np.testing.assert_array_equal(alone[NUMERIC].to_numpy(np.float64), final[NUMERIC].to_numpy(np.float64))
 
 
 def _tree(directory):
